@@ -1,0 +1,5 @@
+import sys
+
+from awac.cli import main
+
+sys.exit(main())

@@ -1,0 +1,93 @@
+"""The `awac` command line: a thin layer that parses options, runs one stage,
+prints the artifact path as the last stdout line and turns bad input into a
+one-line reason on stderr (a traceback only with --debug)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from mocas_tools.errors import InputError
+from mocas_tools.progress import set_quiet
+
+# Pipeline order; each is a module in awac.commands.
+COMMAND_MODULES = (
+    "simulate",
+)
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERNAL = 1
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Shows every option's default, keeps descriptions' line breaks."""
+
+
+def common_options() -> argparse.ArgumentParser:
+    """Options every stage takes (architecture.md, 'Common CLI options')."""
+    common = argparse.ArgumentParser(add_help=False)
+    group = common.add_argument_group("common options")
+    group.add_argument("--root", type=Path, default=Path("."),
+                       help="artifacts go under ROOT/datasets, ROOT/checkpoints, ROOT/reports")
+    group.add_argument("--seed", type=int, default=0, help="random seed")
+    group.add_argument("--force", action="store_true", help="redo the stage even if its artifact exists")
+    group.add_argument("--debug", action="store_true", help="show tracebacks")
+    group.add_argument("--quiet", action="store_true", help="no progress bars or status lines")
+    return common
+
+
+def add_command(subparsers, common: argparse.ArgumentParser, name: str, help: str,
+                run: Callable[[argparse.Namespace], object], description: str | None = None
+                ) -> argparse.ArgumentParser:
+    """Register one stage command with the shared options and formatter."""
+    parser = subparsers.add_parser(name, parents=[common], help=help,
+                                   description=description or help, formatter_class=HelpFormatter)
+    parser.set_defaults(run=run)
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="awac", formatter_class=HelpFormatter,
+        description="Affective workload allocation for multi-human multi-robot teams: "
+                    "recordings -> windows -> APM -> HPM -> allocator.")
+    from awac import __version__
+    parser.add_argument("--version", action="version", version=f"awac {__version__}")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common = common_options()
+    for module_name in COMMAND_MODULES:
+        importlib.import_module(f"awac.commands.{module_name.replace('-', '_')}").register(
+            subparsers, common)
+    return parser
+
+
+def _one_line(message: object) -> str:
+    return " ".join(str(message).split())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    set_quiet(args.quiet)
+    try:
+        result = args.run(args)
+    except InputError as err:
+        if args.debug:
+            raise
+        print(f"awac {args.command}: error: {_one_line(err)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"awac {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug, not bad input: still one line unless --debug
+        if args.debug:
+            raise
+        print(f"awac {args.command}: internal error: {type(err).__name__}: {_one_line(err)} "
+              "(re-run with --debug for a traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+    if result is not None:
+        print(result)
+    return 0
