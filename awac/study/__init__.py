@@ -1,0 +1,12 @@
+"""The paper's team study (Tasks A-H) replayed on simulated operators, with a
+power analysis (`awac study`; docs/study.md).
+
+Public API:
+
+- `awac.study.operators`: `StudyParams`, `draw_operators`, `Operators`
+- `awac.study.tasks`: `TASKS` (Table I), `run_task`
+- `awac.study.controllers`: `OracleController`, `PolicyController`, `load_team`, `truth_hpm`
+- `awac.study.run`: `simulate_study`, `study_results`, `study_entries`
+- `awac.study.power`: `power_analysis`
+- `awac.study.report`: `write_study`, `paper_findings`
+"""

@@ -1,0 +1,134 @@
+"""The AWAC as the study's tasks call it: `propose(objective, subjective, current)`
+over a batch of teams, with `None` for a session the task does not run.
+
+- `OracleController`: the allocator package's exact oracle on an HPM (no
+  trained policy needed). A task without PS plans on the HPM with alpha = 0,
+  one without IS with beta = 0, so the missing source plays no part at all.
+- `PolicyController`: a trained policy (`allocator.load_policy`). The policy
+  always takes both sources; a missing one is given as the HPM's optimum of
+  that source for every operator, the value at which that source asks for no
+  change of its own.
+
+`truth_hpm` is the default HPM when none is given: the one fit-hpm would
+recover from the default synthetic cohort if it fitted the truth exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from allocator.allocations import AllocationBounds
+from allocator.baselines import greedy_allocation, oracle_allocation
+from allocator.team import TeamModel, load_team_model
+from hpm_fit import HumanPerformanceModel, SourceModel
+from mocas_tools.synthetic.model import make_participants, truth_summary
+from mocas_tools.synthetic.params import CohortParams
+
+# The cohort make_participants draws the truth's population means from.
+TRUTH_COHORT_SEED = 0
+
+
+class Controller(Protocol):
+    name: str
+
+    def propose(self, objective: np.ndarray | None, subjective: np.ndarray | None,
+                current: np.ndarray) -> np.ndarray: ...
+
+
+def truth_hpm(cohort: CohortParams, alpha: float = 0.5, beta: float = 0.5) -> HumanPerformanceModel:
+    """An HPM whose curves are the synthetic model's truth (truth.json's
+    subjective and objective mu, sigma, cwl_per_camera for this cohort).
+
+    truth.json has no areas A: each source's A is set so its curve peaks at 1
+    (A = sigma sqrt(2 pi)), i.e. performance normalised to the operator's best,
+    so alpha and beta weigh the two sources equally at their peaks."""
+    truth = truth_summary(cohort, make_participants(cohort, TRUTH_COHORT_SEED))
+    objective_range = (0.0, 2.0)
+    subjective_range = (-2.0, 2.0)
+
+    def source(values: dict[str, float], cwl_range: tuple[float, float]) -> SourceModel:
+        sigma = float(values["sigma"])
+        return SourceModel(mu=float(values["mu"]), sigma=sigma, A=sigma * math.sqrt(2.0 * math.pi),
+                           cwl_range=cwl_range, cwl_per_camera=float(values["cwl_per_camera"]))
+
+    return HumanPerformanceModel(objective=source(truth["objective"], objective_range),
+                                 subjective=source(truth["subjective"], subjective_range),
+                                 alpha=alpha, beta=beta, slope_rule="fitted",
+                                 inputs={"source": "synthetic-truth"})
+
+
+def team_model_from_hpm(hpm: HumanPerformanceModel, name: str = "synthetic-truth") -> TeamModel:
+    """The allocator's TeamModel around an in-memory HPM (load_team_model reads a file)."""
+    return TeamModel(hpm=hpm, objective_per_camera=hpm.objective.cwl_per_camera,
+                     subjective_per_camera=hpm.subjective.cwl_per_camera,
+                     objective_range=hpm.objective.cwl_range, subjective_range=hpm.subjective.cwl_range,
+                     hpm_path=name, hpm_fingerprint=name)
+
+
+def load_team(hpm_path: Path | str | None, cohort: CohortParams, alpha: float | None,
+              beta: float | None) -> TeamModel:
+    """The HPM the controller plans with: a file or fit-hpm folder, else the truth.
+    alpha/beta, when given, replace the file's weights."""
+    if hpm_path is None:
+        return team_model_from_hpm(truth_hpm(cohort, 0.5 if alpha is None else alpha,
+                                             0.5 if beta is None else beta))
+    team = load_team_model(hpm_path)
+    if alpha is None and beta is None:
+        return team
+    hpm = dataclasses.replace(team.hpm, alpha=team.hpm.alpha if alpha is None else alpha,
+                              beta=team.hpm.beta if beta is None else beta)
+    return dataclasses.replace(team, hpm=hpm)
+
+
+class OracleController:
+    """The exact oracle's best allocation for what the task's sessions report,
+    or, with max_moves, the allocator's greedy one-camera moves (at most that
+    many per decision: a cautious AWAC that cannot swing 3/3 to 1/5 at once)."""
+
+    def __init__(self, team: TeamModel, bounds: AllocationBounds, max_moves: int | None = None):
+        self.team, self.bounds, self.max_moves = team, bounds, max_moves
+        self.name = "oracle" if max_moves is None else f"greedy-{max_moves}"
+        hpm = team.hpm
+        # One-source planning models; weights both zero is impossible by construction.
+        self._by_sources = {
+            (True, True): team,
+            (True, False): dataclasses.replace(team, hpm=dataclasses.replace(hpm, alpha=1.0, beta=0.0)),
+            (False, True): dataclasses.replace(team, hpm=dataclasses.replace(hpm, alpha=0.0, beta=1.0)),
+        }
+
+    def propose(self, objective, subjective, current):
+        if objective is None and subjective is None:
+            raise ValueError("the AWAC needs at least one session (IS or PS)")
+        model = self._by_sources[(objective is not None, subjective is not None)]
+        placeholder = np.zeros(np.shape(current), dtype=np.float64)  # weight 0: never affects the plan
+        table = model.performance_by_count(placeholder if objective is None else objective,
+                                           placeholder if subjective is None else subjective,
+                                           current, self.bounds)
+        if self.max_moves is not None:
+            return greedy_allocation(table, np.asarray(current), self.bounds, max_moves=self.max_moves)
+        return oracle_allocation(table, np.asarray(current), self.bounds)
+
+
+class PolicyController:
+    """A trained allocator policy (pickle-free, allocator.load_policy)."""
+
+    name = "policy"
+
+    def __init__(self, policy, team: TeamModel):
+        self.policy, self.team = policy, team
+        self.bounds = policy.bounds
+
+    def propose(self, objective, subjective, current):
+        if objective is None and subjective is None:
+            raise ValueError("the AWAC needs at least one session (IS or PS)")
+        shape = np.shape(current)
+        if objective is None:
+            objective = np.full(shape, self.team.hpm.objective.mu)
+        if subjective is None:
+            subjective = np.full(shape, self.team.hpm.subjective.mu)
+        return np.asarray(self.policy.allocate(objective, subjective, np.asarray(current)), dtype=np.int64)

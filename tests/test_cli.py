@@ -1,0 +1,45 @@
+"""The CLI's shared behaviour: every command has --help with its defaults and
+the common options; bad input is one line on stderr with a non-zero exit."""
+
+import subprocess
+import sys
+
+import pytest
+
+from awac.cli import COMMAND_MODULES, build_parser, main
+
+
+def _subcommands():
+    parser = build_parser()
+    action = next(a for a in parser._actions if a.dest == "command")
+    return sorted(action.choices)
+
+
+def test_every_command_module_is_registered():
+    names = _subcommands()
+    for module in COMMAND_MODULES:
+        assert module.replace("_", "-") in names or module in names
+
+
+@pytest.mark.parametrize("command", _subcommands())
+def test_help_lists_common_options_and_defaults(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([*command.split(), "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--root", "--seed", "--force", "--debug", "--quiet"):
+        assert option in text
+    assert "(default:" in text
+
+
+def test_python_dash_m_runs_the_cli():
+    result = subprocess.run([sys.executable, "-m", "awac", "--version"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0
+    assert result.stdout.startswith("awac ")
+
+
+def test_unknown_command_exits_non_zero(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["no-such-stage"])
+    assert exit_info.value.code != 0
