@@ -110,7 +110,10 @@ def write_windows(folder: Path, meta: pd.DataFrame, arrays: Mapping[str, np.ndar
             columns[name] = _modality_column(arrays[name][order][positions])
         target = root / f"participant={participant}"
         target.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.table(columns), target / "part-0.parquet", compression="zstd")
+        # Dictionary encoding only for the metadata columns: on the float
+        # signal columns it finds no repeats and makes writing ~7x slower.
+        pq.write_table(pa.table(columns), target / "part-0.parquet", compression="zstd",
+                       use_dictionary=[c for c in columns if c not in modalities])
 
 
 def read_windows(folder: Path | str, manifest: Mapping[str, Any] | None = None,

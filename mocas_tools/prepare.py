@@ -1,0 +1,452 @@
+"""`prepare`: a recordings folder (bags + trials.csv) into the window dataset.
+
+The orchestration only: the trials table is validated here, each recording is
+read (`mocas_tools.sources`), decoded (`mocas_tools.decode`) and aligned and
+windowed (`mocas_tools.align`) in a worker process, and the kept windows are
+written with `mocas_tools.windows`. docs/prepare.md has the rules.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mocas_tools.align import NS, OK, REASONS, align_trial, samples_per, series_clean
+from mocas_tools.decode import DecodeError, decode_topic
+from mocas_tools.errors import InputError
+from mocas_tools.spec import ModalitySpec, Spec
+from mocas_tools.windows import LABELS, TRIALS_FILE, ModalityShape, write_windows
+
+STAGE = "prepare"
+STAGE_VERSION = 1
+TRIALS_CSV = "trials.csv"
+LABEL_RULES = ("workload", "isa-tertiles", "tlx-tertiles")
+TLX_COLUMNS = ["tlx_mental", "tlx_physical", "tlx_temporal", "tlx_performance", "tlx_effort",
+               "tlx_frustration"]
+ANSWER_COLUMNS = ["isa", *TLX_COLUMNS, "sam_valence", "sam_arousal", "score"]
+REQUIRED_COLUMNS = ["participant", "trial", "cameras", "robot_speed", *ANSWER_COLUMNS,
+                    "workload", "recording", "start_ns", "end_ns"]
+INTEGER_COLUMNS = ["trial", "cameras", "robot_speed", "start_ns", "end_ns"]
+# Messages this far either side of a trial are read too, so the resampling
+# filter has real data at the trial's edges rather than padding.
+EDGE_MARGIN_S = 2.0
+
+
+@dataclass(frozen=True)
+class PrepareOptions:
+    window_s: float = 1.0
+    hop_s: float = 1.0
+    rate_hz: float = 100.0
+    label_rule: str = "workload"
+    gap_tolerance_s: float = 0.1
+    skip_bad: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        return {"window_s": self.window_s, "hop_s": self.hop_s, "rate_hz": self.rate_hz,
+                "label_rule": self.label_rule, "gap_tolerance_s": self.gap_tolerance_s,
+                "skip_bad": self.skip_bad}
+
+
+# ---------------------------------------------------------------- trials table
+
+def read_trials_table(folder: Path) -> pd.DataFrame:
+    """trials.csv, validated: every required column, sane types, one row per trial."""
+    path = folder / TRIALS_CSV
+    if not path.is_file():
+        raise InputError(f"{path}: no trials table (a recordings folder needs {TRIALS_CSV})")
+    try:
+        table = pd.read_csv(path, dtype={"participant": str, "recording": str})
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: unreadable CSV ({' '.join(str(err).split())})") from err
+    missing = [column for column in REQUIRED_COLUMNS if column not in table.columns]
+    if missing:
+        raise InputError(f"{path}: missing required column(s) {', '.join(missing)}")
+    if table.empty:
+        raise InputError(f"{path}: no trials")
+    for column in INTEGER_COLUMNS:
+        numbers = pd.to_numeric(table[column], errors="coerce")
+        bad = numbers.isna() | (numbers != np.round(numbers))
+        if bad.any():
+            row = int(np.argmax(bad.to_numpy()))
+            raise InputError(f"{path}: row {row + 2}: column {column} must be an integer, "
+                             f"got {table[column].iloc[row]!r}")
+        table[column] = numbers.astype(np.int64)
+    for column in ANSWER_COLUMNS:
+        numbers = pd.to_numeric(table[column], errors="coerce")
+        bad = numbers.isna() & table[column].notna()
+        if bad.any():
+            row = int(np.argmax(bad.to_numpy()))
+            raise InputError(f"{path}: row {row + 2}: column {column} must be a number, "
+                             f"got {table[column].iloc[row]!r}")
+        table[column] = numbers.astype(np.float64)
+    workload = table["workload"].astype(str).str.strip().str.lower()
+    bad = ~workload.isin(LABELS)
+    if bad.any():
+        row = int(np.argmax(bad.to_numpy()))
+        raise InputError(f"{path}: row {row + 2}: workload must be one of {', '.join(LABELS)}, "
+                         f"got {table['workload'].iloc[row]!r}")
+    table["workload"] = workload
+    short = table["end_ns"] <= table["start_ns"]
+    if short.any():
+        row = int(np.argmax(short.to_numpy()))
+        raise InputError(f"{path}: row {row + 2}: empty trial (end_ns {table['end_ns'].iloc[row]} "
+                         f"is not after start_ns {table['start_ns'].iloc[row]})")
+    duplicated = table.duplicated(["participant", "trial"])
+    if duplicated.any():
+        row = int(np.argmax(duplicated.to_numpy()))
+        raise InputError(f"{path}: row {row + 2}: participant {table['participant'].iloc[row]} "
+                         f"trial {table['trial'].iloc[row]} appears twice")
+    if table["participant"].isna().any() or table["recording"].isna().any():
+        raise InputError(f"{path}: empty participant or recording cell")
+    bad_names = ~table["participant"].str.fullmatch(r"[A-Za-z0-9_.\-]+")
+    if bad_names.any():
+        row = int(np.argmax(bad_names.to_numpy()))
+        raise InputError(f"{path}: row {row + 2}: participant {table['participant'].iloc[row]!r} "
+                         "must be letters, digits, '_', '-' or '.' (it names a partition folder)")
+    return table
+
+
+def _tertiles(values: pd.Series, what: str) -> np.ndarray:
+    """0/1/2 by the table's own 1/3 and 2/3 quantiles (ties go to the lower class)."""
+    if values.isna().any():
+        raise InputError(f"{TRIALS_CSV}: {what} tertile labels need every trial's {what}; "
+                         f"{int(values.isna().sum())} trial(s) have none")
+    low, high = np.quantile(values.to_numpy(), [1 / 3, 2 / 3])
+    return np.where(values <= low, 0, np.where(values <= high, 1, 2)).astype(np.int8)
+
+
+def trial_labels(table: pd.DataFrame, rule: str) -> np.ndarray:
+    """Per-trial label (int8: 0 low, 1 medium, 2 high) by the label rule."""
+    if rule == "workload":
+        return table["workload"].map({name: i for i, name in enumerate(LABELS)}).to_numpy(np.int8)
+    if rule == "isa-tertiles":
+        return _tertiles(table["isa"], "isa")
+    if rule == "tlx-tertiles":
+        # Raw TLX: the unweighted mean of the six subscales (Hart 2006).
+        return _tertiles(table[TLX_COLUMNS].mean(axis=1, skipna=False), "NASA-TLX")
+    raise InputError(f"label rule '{rule}': must be one of {', '.join(LABEL_RULES)}")
+
+
+# ---------------------------------------------------------------- one recording
+
+@dataclass
+class RecordingJob:
+    path: str
+    recording: str                       # as written in trials.csv
+    trials: list[dict[str, int]]         # row (in trials.csv), trial, start_ns, end_ns
+    spec: dict[str, Any]
+    options: dict[str, Any]
+
+
+@dataclass
+class RecordingResult:
+    recording: str
+    error: str | None = None
+    missing_topics: dict[str, str] = field(default_factory=dict)   # modality -> topic
+    # per trials.csv row: modality -> (W, C, T) windows and (W,) marks
+    windows: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    marks: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    duplicates: int = 0
+    messages: int = 0
+
+
+def _modality_from_json(name: str, entry: dict[str, Any]) -> ModalitySpec:
+    return ModalitySpec(name, tuple(entry["topics"]), entry["type_name"],
+                        tuple(entry["elements"]), tuple(entry["channel_names"]),
+                        entry["native_rate_hz"], entry["target_rate_hz"], entry["on_missing"],
+                        entry["array_length"])
+
+
+def _topic_values(payloads, modality: ModalitySpec, path: str) -> np.ndarray:
+    """The spec's elements of every message of one topic, as (N, elements) float32."""
+    where = f"{path}: topic {payloads.topic}"
+    if payloads.type_name != modality.type_name:
+        raise InputError(f"{where}: message type {payloads.type_name}, the spec's modality "
+                         f"'{modality.name}' expects {modality.type_name}")
+    try:
+        values = decode_topic(payloads)
+    except DecodeError as err:  # its message already names the topic
+        raise InputError(f"{path}: {err}") from err
+    if len(values) == 0:  # the topic exists but holds no message: an empty trial later
+        return np.zeros((0, len(modality.elements)), dtype=np.float32)
+    width = values.shape[1]
+    if modality.array_length is not None and width != modality.array_length and len(values):
+        raise InputError(f"{where}: wrong array length: messages hold {width} values, the spec's "
+                         f"modality '{modality.name}' expects {modality.array_length}")
+    if len(values) and max(modality.elements) >= width:
+        raise InputError(f"{where}: wrong array length: messages hold {width} values, the spec "
+                         f"takes element {max(modality.elements)}")
+    return values[:, list(modality.elements)]
+
+
+def prepare_recording(job: RecordingJob) -> RecordingResult:
+    """Read, decode, align and window one recording (runs in a worker process).
+
+    Bad input comes back as ``error`` (the message names the file), so the
+    parent decides between failing and --skip-bad.
+    """
+    from mocas_tools.sources import read_recording
+
+    result = RecordingResult(job.recording)
+    try:
+        modalities = [_modality_from_json(name, entry)
+                      for name, entry in job.spec["modalities"].items()]
+        options = PrepareOptions(**job.options)
+        topics = [topic for modality in modalities for topic in modality.topics]
+        recording = read_recording(job.path, topics)
+        result.messages = sum(len(p) for p in recording.values())
+        for modality in modalities:
+            absent = [topic for topic in modality.topics if topic not in recording]
+            if absent:
+                result.missing_topics[modality.name] = absent[0]
+                continue
+            target_rate = modality.rate_hz(options.rate_hz)
+            per_topic = []
+            for topic in modality.topics:
+                where = f"{job.path}: topic {topic}"
+                payloads = recording[topic]
+                values = _topic_values(payloads, modality, job.path)
+                times, values, duplicates = series_clean(payloads.log_time_ns, values, where)
+                result.duplicates += duplicates
+                per_topic.append((topic, times, values))
+            for trial in job.trials:
+                start, end = trial["start_ns"], trial["end_ns"]
+                windows, marks = [], []
+                for topic, times, values in per_topic:
+                    inside = np.searchsorted(times, [start, end], side="left")
+                    if inside[1] - inside[0] == 0:
+                        raise InputError(
+                            f"{job.path}: trial {trial['trial']}: empty trial, no messages on "
+                            f"{topic} between start_ns {start} and end_ns {end}")
+                    margin = round(EDGE_MARGIN_S * NS)
+                    lo, hi = np.searchsorted(times, [start - margin, end + margin], side="left")
+                    aligned = align_trial(times[lo:hi], values[lo:hi], start, end,
+                                          modality.native_rate_hz, target_rate, options.window_s,
+                                          options.hop_s, options.gap_tolerance_s,
+                                          f"{job.path}: topic {topic}")
+                    if len(aligned.marks) == 0:
+                        raise InputError(
+                            f"{job.path}: trial {trial['trial']}: empty trial, "
+                            f"{(end - start) / NS:.3f} s is shorter than one {options.window_s} s "
+                            "window")
+                    windows.append(aligned.windows)
+                    marks.append(aligned.marks)
+                result.windows.setdefault(trial["row"], {})[modality.name] = (
+                    np.concatenate(windows, axis=1))
+                result.marks.setdefault(trial["row"], {})[modality.name] = (
+                    np.maximum.reduce(marks))
+    except InputError as err:
+        return RecordingResult(job.recording, error=str(err))
+    return result
+
+
+# ---------------------------------------------------------------- the stage
+
+def input_fingerprint(folder: Path, table: pd.DataFrame) -> str:
+    """The recordings artifact's own fingerprint, or a hash of what identifies the folder."""
+    from mocas_tools.artifacts import MANIFEST, verify
+
+    if (folder / MANIFEST).is_file():
+        return verify(folder)["fingerprint"]
+    digest = hashlib.sha256((folder / TRIALS_CSV).read_bytes())
+    for recording in sorted(set(table["recording"])):
+        path = folder / recording
+        entries = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for entry in entries:
+            stat = entry.stat() if entry.exists() else None
+            digest.update(json.dumps([str(entry.relative_to(folder)),
+                                      stat.st_size if stat else None,
+                                      stat.st_mtime_ns if stat else None]).encode())
+    return digest.hexdigest()[:12]
+
+
+@dataclass
+class PreparedData:
+    meta: pd.DataFrame
+    arrays: dict[str, np.ndarray]
+    shapes: dict[str, ModalityShape]
+    info: dict[str, Any]
+
+
+def _jobs(folder: Path, table: pd.DataFrame, spec: Spec, options: PrepareOptions
+          ) -> tuple[list[RecordingJob], list[dict[str, str]]]:
+    jobs, missing = [], []
+    spec_json = spec.to_json()
+    for recording, rows in table.groupby("recording", sort=True):
+        path = folder / recording
+        if not path.exists():
+            missing.append({"recording": recording,
+                            "reason": f"{path}: recording does not exist"})
+            continue
+        trials = [{"row": int(row), "trial": int(r.trial), "start_ns": int(r.start_ns),
+                   "end_ns": int(r.end_ns)} for row, r in zip(rows.index, rows.itertuples())]
+        jobs.append(RecordingJob(str(path), recording, trials, spec_json, options.to_json()))
+    return jobs, missing
+
+
+def run_jobs(jobs: list[RecordingJob], workers: int,
+             advance: Callable[[], None] = lambda: None) -> list[RecordingResult]:
+    """Every recording, in a pool of ``workers`` processes (in this one for 1)."""
+    if workers <= 1 or len(jobs) <= 1:
+        results = []
+        for job in jobs:
+            results.append(prepare_recording(job))
+            advance()
+        return results
+    by_recording = {}
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        futures = [pool.submit(prepare_recording, job) for job in jobs]
+        for future in as_completed(futures):
+            result = future.result()
+            by_recording[result.recording] = result
+            advance()
+    return [by_recording[job.recording] for job in jobs]
+
+
+def assemble(folder: Path, table: pd.DataFrame, spec: Spec, options: PrepareOptions,
+             results: list[RecordingResult], missing: list[dict[str, str]]) -> PreparedData:
+    """Decide bad recordings and dropped modalities, then keep the clean windows."""
+    bad = list(missing)
+    dropped_modalities: dict[str, str] = {}
+    for result in results:
+        if result.error:
+            bad.append({"recording": result.recording, "reason": result.error})
+            continue
+        for name, topic in result.missing_topics.items():
+            modality = next(m for m in spec.modalities if m.name == name)
+            if modality.on_missing == "drop":
+                dropped_modalities.setdefault(
+                    name, f"topic {topic} missing in {folder / result.recording}")
+            else:
+                bad.append({"recording": result.recording,
+                            "reason": f"{folder / result.recording}: missing topic {topic} "
+                                      f"(modality '{name}', on_missing = fail)"})
+                result.error = bad[-1]["reason"]
+    if bad and not options.skip_bad:
+        raise InputError(bad[0]["reason"] + (f" (and {len(bad) - 1} more bad recording(s); "
+                                              "--skip-bad prepares the rest)" if len(bad) > 1 else ""))
+    kept_modalities = [m for m in spec.modalities if m.name not in dropped_modalities]
+    if not kept_modalities:
+        raise InputError(f"{folder}: every modality was dropped ({dropped_modalities})")
+    good = [r for r in results if not r.error]
+    if not good:
+        raise InputError(f"{folder}: no recording could be prepared; first problem: "
+                         f"{bad[0]['reason']}")
+    labels = trial_labels(table, options.label_rule)
+    meta_parts, array_parts = [], {m.name: [] for m in kept_modalities}
+    dropped = Counter()
+    kept = 0
+    for result in good:
+        for row, per_modality in result.windows.items():
+            marks = np.maximum.reduce([result.marks[row][m.name] for m in kept_modalities])
+            for code, name in REASONS.items():
+                dropped[name] += int((marks == code).sum())
+            keep = np.flatnonzero(marks == OK)
+            kept += len(keep)
+            record = table.iloc[row]
+            meta = pd.DataFrame({
+                "participant": record["participant"],
+                "trial": int(record["trial"]), "cameras": int(record["cameras"]),
+                "robot_speed": int(record["robot_speed"]),
+                "window": keep.astype(np.int32),
+                "t_start_ns": int(record["start_ns"]) + np.round(
+                    keep * options.hop_s * NS).astype(np.int64),
+                "label": np.full(len(keep), labels[row], dtype=np.int8),
+                **{column: np.full(len(keep), record[column], dtype=np.float32)
+                   for column in ANSWER_COLUMNS},
+            })
+            meta_parts.append(meta)
+            for modality in kept_modalities:
+                array_parts[modality.name].append(per_modality[modality.name][keep])
+    meta = pd.concat(meta_parts, ignore_index=True)
+    arrays = {name: np.concatenate(parts) for name, parts in array_parts.items()}
+    shapes = {m.name: ModalityShape(m.channels, arrays[m.name].shape[2], m.rate_hz(options.rate_hz),
+                                    list(m.channel_names)) for m in kept_modalities}
+    if kept == 0:
+        raise InputError(f"{folder}: every window was dropped ({dict(dropped)}); "
+                         "check the recordings or raise --gap-tolerance-s")
+    info = {
+        "modalities": {name: shape.to_json() for name, shape in shapes.items()},
+        "labels": list(LABELS),
+        "label_rule": options.label_rule,
+        "window_s": options.window_s,
+        "hop_s": options.hop_s,
+        "rate_hz": options.rate_hz,
+        "gap_tolerance_s": options.gap_tolerance_s,
+        "windows_kept": kept,
+        "windows_dropped": {name: dropped.get(name, 0) for name in REASONS.values()},
+        "messages_dropped": {"duplicate": sum(r.duplicates for r in good)},
+        "messages_read": sum(r.messages for r in good),
+        "recordings": len(good),
+        "spec": spec.to_json(),
+        "bad_recordings": sorted(bad, key=lambda entry: entry["recording"]),
+        "dropped_modalities": [{"modality": name, "reason": reason}
+                               for name, reason in dropped_modalities.items()],
+    }
+    return PreparedData(meta, arrays, shapes, info)
+
+
+def write_prepared(folder: Path, prepared: PreparedData, table: pd.DataFrame) -> None:
+    write_windows(folder, prepared.meta, prepared.arrays, prepared.shapes)
+    table.to_parquet(folder / TRIALS_FILE, index=False)
+
+
+def validate_options(options: PrepareOptions, spec: Spec) -> None:
+    if options.label_rule not in LABEL_RULES:
+        raise InputError(f"--label-rule {options.label_rule}: must be one of "
+                         f"{', '.join(LABEL_RULES)}")
+    for name in ("window_s", "hop_s", "rate_hz"):
+        if not getattr(options, name) > 0:
+            raise InputError(f"--{name.replace('_', '-')} must be positive, "
+                             f"got {getattr(options, name)}")
+    if not options.gap_tolerance_s >= 0:
+        raise InputError(f"--gap-tolerance-s must be >= 0, got {options.gap_tolerance_s}")
+    for modality in spec.modalities:
+        rate = modality.rate_hz(options.rate_hz)
+        samples_per(options.window_s, rate, f"modality '{modality.name}': --window-s")
+        samples_per(options.hop_s, rate, f"modality '{modality.name}': --hop-s")
+
+
+def prepare(source: Path | str, spec: Spec, options: PrepareOptions, root: Path | str,
+            workers: int = 1, force: bool = False) -> Path:
+    """The stage: ``ROOT/datasets/<name>-<fingerprint>/``, made or reused."""
+    from mocas_tools.artifacts import build, plan
+    from mocas_tools.progress import make_progress
+
+    folder = Path(source)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: recordings folder does not exist")
+    validate_options(options, spec)
+    table = read_trials_table(folder)
+    trial_labels(table, options.label_rule)  # fail on an impossible label rule before any work
+    artifact = plan(Path(root) / "datasets", _dataset_name(folder), STAGE, STAGE_VERSION,
+                    {"spec": spec.to_json(), **options.to_json()},
+                    {"recordings": input_fingerprint(folder, table)})
+
+    def fill(writer) -> None:
+        jobs, missing = _jobs(folder, table, spec, options)
+        with make_progress() as progress:
+            task = progress.add_task("prepare: recordings", total=len(jobs))
+            results = run_jobs(jobs, workers, lambda: progress.advance(task))
+        prepared = assemble(folder, table, spec, options, results, missing)
+        write_prepared(writer.folder, prepared, table)
+        writer.info.update(prepared.info)
+
+    return build(artifact, fill, force=force)
+
+
+def _dataset_name(folder: Path) -> str:
+    """The recordings folder's name, less an artifact fingerprint suffix."""
+    import re
+
+    name = folder.resolve().name
+    return (re.sub(r"-[0-9a-f]{12}$", "", name) or "recordings") + "-windows"
