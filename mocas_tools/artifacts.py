@@ -218,7 +218,12 @@ def build(artifact: Artifact, fill: Callable[[ArtifactWriter], None], force: boo
         status(f"[dim]{artifact.stage}: up to date, reusing {artifact.path}[/dim]")
         return artifact.path
     if artifact.path.exists() and not force:
-        status(f"[yellow]{artifact.stage}: {artifact.path} does not verify; rebuilding[/yellow]")
+        try:
+            verify(artifact.path, artifact.stage)
+            reason = "holds this stage's output for other parameters or inputs; replacing it"
+        except ArtifactError:
+            reason = "does not verify; rebuilding"
+        status(f"[yellow]{artifact.stage}: {artifact.path} {reason}[/yellow]")
     with artifact.write() as writer:
         fill(writer)
     return artifact.path
