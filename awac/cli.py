@@ -16,6 +16,15 @@ from mocas_tools.progress import set_quiet
 # Pipeline order; each is a module in awac.commands.
 COMMAND_MODULES = (
     "simulate",
+    "prepare",
+    "fit-apm",
+    "fit-hpm",
+    "train-allocator",
+    "evaluate",
+    "reproduce",
+    "study",
+    "demo",
+    "zoo",
 )
 
 EXIT_BAD_INPUT = 2

@@ -63,5 +63,5 @@ def write_reproduction(folder: Path, hpm_sources: dict[str, dict[str, Any]] | No
         "matched": sum(bool(entry.match) for entry in printed),
         "mismatched": [entry.key for entry in printed if not entry.match],
         "unexplained": [entry.key for entry in printed if not entry.match and not entry.note],
-        "figures": [file_name for file_name, _ in written],
+        "figures": [{"file": file_name, "caption": caption} for file_name, caption in written],
     }

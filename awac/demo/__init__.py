@@ -1,0 +1,1 @@
+"""`awac demo`: the whole pipeline on the embedded default, and its report."""

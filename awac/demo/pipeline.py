@@ -1,0 +1,102 @@
+"""`awac demo`: every stage, from the synthetic cohort to the evaluated allocator
+and the paper's reproduction, through the same command functions a user runs.
+
+Each stage is invoked by parsing its own command line (so the demo exercises the
+CLI's defaults and checks exactly as a user would) and calling its ``run``.
+Stages skip themselves when their artifact exists and verifies, so a re-run of
+the demo only redoes what changed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from awac.demo.transitions import write_transitions
+from mocas_tools.progress import status
+
+# Per-preset stage options. `tiny` is sized for the test suite (about a minute
+# on 2 cores), `default` for the 10-minute demo.
+PRESET_OPTIONS: dict[str, dict[str, list[str]]] = {
+    "tiny": {
+        "simulate": ["--preset", "tiny"],
+        "prepare": ["--workers", "1"],
+        "fit-apm": ["--max-epochs", "2", "--folds", "4"],
+        "fit-hpm": ["--bootstrap", "50"],
+        "train-allocator": ["--timesteps", "4096", "--n-envs", "4", "--eval-states", "1000"],
+        "evaluate": ["--states", "1000"],
+    },
+    "default": {
+        "simulate": ["--preset", "default"],
+        "prepare": ["--workers", "2"],
+        "fit-apm": ["--folds", "5"],
+        "fit-hpm": [],
+        "train-allocator": [],
+        "evaluate": ["--states", "10000"],
+    },
+}
+
+
+@dataclass
+class StageRun:
+    label: str
+    path: Path
+    seconds: float
+    reused: bool
+
+
+@dataclass
+class DemoRun:
+    preset: str
+    root: Path
+    stages: dict[str, StageRun] = field(default_factory=dict)
+
+    def path(self, label: str) -> Path:
+        return self.stages[label].path
+
+
+def _run_stage(run: DemoRun, label: str, argv: list[str], common: list[str]) -> Path:
+    """Parse one stage's command line and run it, timing it."""
+    from awac.cli import build_parser
+
+    args = build_parser().parse_args(argv + common)
+    status(f"[bold cyan]demo[/bold cyan] {label}: awac {' '.join(argv)}")
+    started_wall, started = time.time(), time.perf_counter()
+    path = Path(args.run(args))
+    seconds = time.perf_counter() - started
+    # A stage that reused its artifact left the manifest as it was.
+    manifest = path / "manifest.json"
+    reused = manifest.is_file() and manifest.stat().st_mtime < started_wall
+    run.stages[label] = StageRun(label, path, seconds, reused)
+    print(f"{label:<24} {seconds:7.1f} s  {'(reused) ' if reused else ''}{path}")
+    return path
+
+
+def run_pipeline(preset: str, root: Path, seed: int, force: bool, quiet: bool,
+                 debug: bool) -> DemoRun:
+    """simulate -> prepare -> fit-apm (both splits) -> fit-hpm -> train-allocator ->
+    evaluate -> reproduce. Returns where every artifact is and how long it took."""
+    options = PRESET_OPTIONS[preset]
+    common = ["--root", str(root), "--seed", str(seed)]
+    common += ["--force"] * force + ["--quiet"] * quiet + ["--debug"] * debug
+    run = DemoRun(preset, root)
+    cohort = _run_stage(run, "simulate", ["simulate", *options["simulate"]], common)
+    dataset = _run_stage(run, "prepare",
+                         ["prepare", str(cohort), "--spec", "mocas", *options["prepare"]], common)
+    apm = _run_stage(run, "fit-apm (participant)",
+                     ["fit-apm", str(dataset), "--split", "participant", *options["fit-apm"]], common)
+    _run_stage(run, "fit-apm (window)",
+               ["fit-apm", str(dataset), "--split", "window", *options["fit-apm"]], common)
+    hpm = _run_stage(run, "fit-hpm",
+                     ["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), *options["fit-hpm"]],
+                     common)
+    allocator = _run_stage(run, "train-allocator",
+                           ["train-allocator", "--hpm", str(hpm), *options["train-allocator"]], common)
+    _run_stage(run, "evaluate", ["evaluate", "--allocator", str(allocator), *options["evaluate"]],
+               common)
+    transitions = write_transitions(allocator, hpm, root / "reports" / "demo-inputs", seed)
+    _run_stage(run, "reproduce",
+               ["reproduce", "--out", str(root / "reports" / "reproduce"), "--hpm", str(hpm),
+                "--transitions", str(transitions)], common)
+    return run

@@ -1,0 +1,156 @@
+"""The demo's closing page: `summary.json` (flat, stable keys) and `report.md`
+(what was run, on what data, the headline numbers and every figure inline)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from awac.demo.pipeline import DemoRun
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+def _fit_apm_numbers(metrics: dict[str, Any], prefix: str) -> dict[str, Any]:
+    return {f"{prefix}.macro_f1_mean": metrics["husformer"]["macro_f1"]["mean"],
+            f"{prefix}.macro_f1_sd": metrics["husformer"]["macro_f1"]["sd"],
+            f"{prefix}.accuracy_mean": metrics["husformer"]["accuracy"]["mean"],
+            f"{prefix}.accuracy_sd": metrics["husformer"]["accuracy"]["sd"]}
+
+
+def summarise(run: DemoRun) -> dict[str, Any]:
+    """The numbers a reader checks first, keyed by stable dotted names."""
+    participant = _read_json(run.path("fit-apm (participant)") / "metrics.json")
+    window = _read_json(run.path("fit-apm (window)") / "metrics.json")
+    hpm = _read_json(run.path("fit-hpm") / "hpm.json")
+    truth = _read_json(run.path("simulate") / "truth.json")
+    evaluation = _read_json(run.path("evaluate") / "eval.json")
+    ppo_vs_random = next(test for test in evaluation["pairwise_ttests_bonferroni"]
+                         if {test["a"], test["b"]} == {"ppo", "random"})
+    summary: dict[str, Any] = {"preset": run.preset}
+    summary.update(_fit_apm_numbers(participant, "apm.participant"))
+    summary.update(_fit_apm_numbers(window, "apm.window"))
+    summary["apm.folds"] = participant["folds"]
+    # summary key -> fit-apm's name for the baseline
+    for key, baseline in (("majority", "majority"), ("logreg", "logistic_regression")):
+        summary[f"apm.baselines.{key}.macro_f1_mean"] = participant[baseline]["macro_f1"]["mean"]
+        summary[f"apm.baselines.{key}.macro_f1_sd"] = participant[baseline]["macro_f1"]["sd"]
+    for source in ("subjective", "objective"):
+        fitted = hpm["sources"][source]
+        for parameter in ("mu", "sigma", "cwl_per_camera"):
+            summary[f"hpm.{source}.{parameter}"] = fitted[parameter]
+            summary[f"hpm.{source}.{parameter}_ci"] = fitted.get(f"{parameter}_ci")
+            summary[f"truth.{source}.{parameter}"] = truth[source][parameter]
+    for method, numbers in evaluation["methods"].items():
+        summary[f"allocator.{method}.p_team_mean"] = numbers["mean"]
+        summary[f"allocator.{method}.ratio_to_oracle"] = numbers["ratio_to_oracle"]
+    summary["allocator.ppo_ratio_to_oracle"] = evaluation["ppo_ratio_to_oracle"]
+    summary["allocator.p_ppo_vs_random"] = ppo_vs_random["p_bonf"]
+    summary["allocator.states"] = evaluation["states"]
+    summary["timings_s"] = {label: round(stage.seconds, 2) for label, stage in run.stages.items()}
+    summary["timings_s"]["total"] = round(sum(s.seconds for s in run.stages.values()), 2)
+    summary["artifacts"] = {label: str(stage.path) for label, stage in run.stages.items()}
+    return summary
+
+
+def _figures(run: DemoRun) -> list[tuple[str, Path]]:
+    """(caption, source PNG) for every figure the stages drew."""
+    figures = [("APM training curves, participant split (loss and macro-F1 per epoch, every fold)",
+                run.path("fit-apm (participant)") / "curves.png"),
+               ("APM training curves, window split", run.path("fit-apm (window)") / "curves.png"),
+               ("The fitted human performance model: per-trial points and Yerkes-Dodson curves",
+                run.path("fit-hpm") / "hpm.png")]
+    reproduce = run.path("reproduce")
+    for figure in _read_json(reproduce / "manifest.json")["info"]["figures"]:
+        figures.append((figure["caption"], reproduce / figure["file"]))
+    return [(caption, path) for caption, path in figures if path.is_file()]
+
+
+def _number(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, list):
+        return "[" + ", ".join(_number(v, digits) for v in value) + "]"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def render_markdown(run: DemoRun, summary: dict[str, Any], figure_names: list[tuple[str, str]]) -> str:
+    s = summary
+    lines = [
+        f"# awac demo ({run.preset} preset)",
+        "",
+        "**Data: a synthetic MOCAS-style cohort** made by `awac simulate` from a documented "
+        "generative model (docs/synthetic-cohort.md), not recordings of real people. The numbers "
+        "below say that the pipeline works end to end and recovers what was put in; they say "
+        "nothing about how real operators behave.",
+        "",
+        "## What was run",
+        "",
+        "| stage | seconds | artifact |",
+        "| --- | ---: | --- |",
+    ]
+    for label, stage in run.stages.items():
+        reused = " (reused)" if stage.reused else ""
+        lines.append(f"| {label} | {stage.seconds:.1f}{reused} | `{stage.path}` |")
+    lines += [
+        "",
+        f"## Cognitive workload from physiology (APM, {s['apm.folds']}-fold cross-validation)",
+        "",
+        "| model | split | macro-F1 (mean ± sd over folds) |",
+        "| --- | --- | --- |",
+        f"| Husformer | participant (honest) | {_number(s['apm.participant.macro_f1_mean'])} ± "
+        f"{_number(s['apm.participant.macro_f1_sd'])} |",
+        f"| logistic regression on window features | participant | "
+        f"{_number(s['apm.baselines.logreg.macro_f1_mean'])} ± "
+        f"{_number(s['apm.baselines.logreg.macro_f1_sd'])} |",
+        f"| majority class | participant | {_number(s['apm.baselines.majority.macro_f1_mean'])} |",
+        f"| Husformer | window (the published protocol: leaks participants) | "
+        f"{_number(s['apm.window.macro_f1_mean'])} ± {_number(s['apm.window.macro_f1_sd'])} |",
+        "",
+        "## Human performance model (fit-hpm) against the cohort's truth",
+        "",
+        "| source | parameter | fitted | 95 % interval | truth |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for source in ("subjective", "objective"):
+        for parameter in ("mu", "sigma", "cwl_per_camera"):
+            lines.append(f"| {source} | {parameter} | {_number(s[f'hpm.{source}.{parameter}'])} | "
+                         f"{_number(s[f'hpm.{source}.{parameter}_ci'])} | "
+                         f"{_number(s[f'truth.{source}.{parameter}'])} |")
+    lines += [
+        "",
+        f"## Allocation (evaluate: {s['allocator.states']} random initial states)",
+        "",
+        "| method | mean P_team' | ratio to the oracle |",
+        "| --- | --- | --- |",
+    ]
+    for method in ("ppo", "oracle", "greedy", "fixed", "random"):
+        if f"allocator.{method}.p_team_mean" in s:
+            lines.append(f"| {method} | {_number(s[f'allocator.{method}.p_team_mean'], 4)} | "
+                         f"{_number(s[f'allocator.{method}.ratio_to_oracle'], 4)} |")
+    lines += ["", f"PPO against random: Bonferroni-corrected paired t-test p = "
+                  f"{s['allocator.p_ppo_vs_random']:.3g}.", "",
+              "The paper's own tables, reproduced from its data, with every mismatch explained: "
+              f"`{run.path('reproduce') / 'report.md'}`.", "", "## Figures", ""]
+    for caption, name in figure_names:
+        lines += [f"### {caption}", "", f"![{caption}]({name})", ""]
+    return "\n".join(lines)
+
+
+def write_report(run: DemoRun, folder: Path) -> dict[str, Any]:
+    """Fill ``folder`` (an artifact staging folder) with summary.json, report.md
+    and copies of the figures, so the page is whole on its own."""
+    summary = summarise(run)
+    (folder / "figures").mkdir(parents=True, exist_ok=True)
+    figure_names = []
+    for index, (caption, source) in enumerate(_figures(run)):
+        name = f"figures/{index:02d}_{source.name}"
+        shutil.copyfile(source, folder / name)
+        figure_names.append((caption, name))
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    (folder / "report.md").write_text(render_markdown(run, summary, figure_names) + "\n")
+    return summary

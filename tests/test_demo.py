@@ -1,0 +1,53 @@
+"""`awac demo --preset tiny` end to end: every stage runs, the summary carries
+the documented keys with values in their ranges, and a re-run reuses every stage."""
+
+import json
+import re
+
+import pytest
+
+from awac.cli import main
+
+SUMMARY_KEYS = (
+    "apm.participant.macro_f1_mean", "apm.participant.macro_f1_sd", "apm.window.macro_f1_mean",
+    "apm.baselines.logreg.macro_f1_mean", "apm.baselines.majority.macro_f1_mean",
+    "hpm.subjective.mu", "hpm.subjective.mu_ci", "truth.subjective.mu",
+    "allocator.ppo_ratio_to_oracle", "allocator.p_ppo_vs_random", "timings_s",
+)
+STAGES = ("simulate", "prepare", "fit-apm (participant)", "fit-apm (window)", "fit-hpm",
+          "train-allocator", "evaluate", "reproduce")
+
+
+@pytest.mark.slow
+def test_tiny_demo_end_to_end_then_reused(tmp_path, capsys):
+    assert main(["demo", "--preset", "tiny", "--root", str(tmp_path), "--seed", "1", "--quiet"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    folder = tmp_path / "reports" / "demo"
+    assert out[-1] == str(folder)
+    summary = json.loads((folder / "summary.json").read_text())
+    for key in SUMMARY_KEYS:
+        assert key in summary, key
+    assert set(summary["timings_s"]) == {*STAGES, "total"}
+    for key in ("apm.participant.macro_f1_mean", "apm.window.macro_f1_mean",
+                "apm.baselines.logreg.macro_f1_mean"):
+        assert 0.0 <= summary[key] <= 1.0
+    # Majority-class macro-F1 on 3 classes is at most 1/3 by construction.
+    assert summary["apm.baselines.majority.macro_f1_mean"] <= 1 / 3 + 1e-9
+    low, high = summary["hpm.subjective.mu_ci"]
+    assert low <= summary["hpm.subjective.mu"] <= high
+    assert 0.0 < summary["allocator.ppo_ratio_to_oracle"] <= 1.0 + 1e-12
+    assert 0.0 <= summary["allocator.p_ppo_vs_random"] <= 1.0
+
+    report = (folder / "report.md").read_text()
+    assert "synthetic" in report.lower()
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(images) >= 8
+    for image in images:
+        assert (folder / image).is_file(), image
+
+    # A re-run finds every stage's artifact and reuses it.
+    assert main(["demo", "--preset", "tiny", "--root", str(tmp_path), "--seed", "1", "--quiet"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    stage_lines = [line for line in lines if line.split("  ")[0].strip() in STAGES]
+    assert len(stage_lines) == len(STAGES)
+    assert all("(reused)" in line for line in stage_lines)
