@@ -1,0 +1,232 @@
+"""The human performance model (paper section III-B, Eqs. 1-4).
+
+One Yerkes-Dodson Gaussian per measurement source,
+
+    P(S) = A / (sigma sqrt(2 pi)) exp(-(S - mu)^2 / (2 sigma^2)),
+
+for the objective CWL S^o (the APM's expected level, 0..2) and the subjective
+CWL S^s (the ISA rating, -2..2), combined as P_h = alpha P(S^o) + beta P(S^s)
+(Eq. 2). Team performance is the mean of P_h over operators.
+
+Everything is plain numpy broadcasting: the allocator evaluates this millions
+of times over (operators x candidate allocations) arrays, so there is no Python
+loop over operators or candidates anywhere on the evaluation path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocas_tools.errors import InputError
+
+SOURCES = ("objective", "subjective")
+SLOPE_RULES = ("fitted", "unit")
+
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class SourceModel:
+    """The fitted Gaussian of one source, its workload->CWL slope and the data's range.
+
+    ``cwl_per_camera`` is k in S' = S + k * delta_cameras (Eq. 3), in this
+    source's CWL units; ``cwl_range`` is the [min, max] CWL seen in the data.
+    Intervals are ``None`` when no bootstrap was run.
+    """
+
+    mu: float
+    sigma: float
+    A: float
+    cwl_range: tuple[float, float]
+    cwl_per_camera: float
+    r2: float = float("nan")
+    n_points: int = 0
+    mu_ci: tuple[float, float] | None = None
+    sigma_ci: tuple[float, float] | None = None
+    A_ci: tuple[float, float] | None = None
+    cwl_per_camera_ci: tuple[float, float] | None = None
+    peak_in_range: bool = True
+    # Precomputed so performance() is one subtract, one multiply and one exp.
+    _scale: float = field(init=False, repr=False, compare=False)
+    _inverse_two_variance: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("mu", "sigma", "A", "cwl_per_camera"):
+            value = getattr(self, name)
+            try:
+                number = float(value)   # numpy scalars of any width are accepted
+            except (TypeError, ValueError):
+                number = float("nan")
+            if not math.isfinite(number):
+                raise InputError(f"HPM source parameter {name}={value!r} is not a finite number")
+            object.__setattr__(self, name, number)
+        object.__setattr__(self, "cwl_range", (float(self.cwl_range[0]), float(self.cwl_range[1])))
+        if self.sigma <= 0:
+            raise InputError(f"HPM source parameter sigma={self.sigma} must be > 0")
+        if self.A < 0:
+            raise InputError(f"HPM source parameter A={self.A} must be >= 0 (an inverted U, not a U)")
+        low, high = self.cwl_range
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            raise InputError(f"HPM source cwl_range={self.cwl_range!r} must be finite with min <= max")
+        object.__setattr__(self, "_scale", self.A / (self.sigma * _SQRT_2PI))
+        object.__setattr__(self, "_inverse_two_variance", 1.0 / (2.0 * self.sigma ** 2))
+
+    @property
+    def peak_performance(self) -> float:
+        """P(mu), the best performance this source's curve predicts."""
+        return self._scale
+
+    def performance(self, cwl: Any) -> np.ndarray:
+        """P(S) of Eq. 1, elementwise over an array of any shape."""
+        deviation = np.asarray(cwl, dtype=np.float64) - self.mu
+        return self._scale * np.exp(-(deviation * deviation) * self._inverse_two_variance)
+
+    def shifted(self, cwl: Any, delta_cameras: Any) -> np.ndarray:
+        """S + k * delta_cameras (Eq. 3 with this source's slope), broadcasting."""
+        return np.asarray(cwl, dtype=np.float64) + self.cwl_per_camera * np.asarray(
+            delta_cameras, dtype=np.float64)
+
+    def to_dict(self) -> dict[str, Any]:
+        def interval(value: tuple[float, float] | None) -> list[float] | None:
+            return None if value is None else [float(value[0]), float(value[1])]
+
+        return {
+            "mu": float(self.mu), "sigma": float(self.sigma), "A": float(self.A),
+            "mu_ci": interval(self.mu_ci), "sigma_ci": interval(self.sigma_ci),
+            "A_ci": interval(self.A_ci),
+            "r2": float(self.r2) if math.isfinite(self.r2) else None,
+            "cwl_range": [float(self.cwl_range[0]), float(self.cwl_range[1])],
+            "cwl_per_camera": float(self.cwl_per_camera),
+            "cwl_per_camera_ci": interval(self.cwl_per_camera_ci),
+            "n_points": int(self.n_points), "peak_in_range": bool(self.peak_in_range),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "source") -> SourceModel:
+        def interval(key: str) -> tuple[float, float] | None:
+            value = data.get(key)
+            if value is None:
+                return None
+            if len(value) != 2:
+                raise InputError(f"{where}: {key} must be [low, high], got {value!r}")
+            return (float(value[0]), float(value[1]))
+
+        missing = [key for key in ("mu", "sigma", "A", "cwl_range", "cwl_per_camera") if key not in data]
+        if missing:
+            raise InputError(f"{where}: missing key(s) {', '.join(missing)}")
+        cwl_range = data["cwl_range"]
+        if not isinstance(cwl_range, (list, tuple)) or len(cwl_range) != 2:
+            raise InputError(f"{where}: cwl_range must be [min, max], got {cwl_range!r}")
+        try:
+            return cls(
+                mu=float(data["mu"]), sigma=float(data["sigma"]), A=float(data["A"]),
+                cwl_range=(float(cwl_range[0]), float(cwl_range[1])),
+                cwl_per_camera=float(data["cwl_per_camera"]),
+                r2=float("nan") if data.get("r2") is None else float(data["r2"]),
+                n_points=int(data.get("n_points", 0)),
+                mu_ci=interval("mu_ci"), sigma_ci=interval("sigma_ci"), A_ci=interval("A_ci"),
+                cwl_per_camera_ci=interval("cwl_per_camera_ci"),
+                peak_in_range=bool(data.get("peak_in_range", True)),
+            )
+        except (TypeError, ValueError) as err:
+            raise InputError(f"{where}: a value is not a number ({err})") from err
+
+
+@dataclass(frozen=True)
+class HumanPerformanceModel:
+    """P_h = alpha P_o(S^o) + beta P_s(S^s), and the team mean over operators."""
+
+    objective: SourceModel
+    subjective: SourceModel
+    alpha: float = 0.5
+    beta: float = 0.5
+    slope_rule: str = "fitted"
+    area_rule: str = "fitted"
+    inputs: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "beta"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise InputError(f"HPM weight {name}={value} must be a finite number >= 0")
+        if self.alpha == 0 and self.beta == 0:
+            raise InputError("HPM weights alpha and beta are both 0: performance would be 0 everywhere")
+        if self.slope_rule not in SLOPE_RULES:
+            raise InputError(f"HPM slope_rule={self.slope_rule!r}: expected one of {SLOPE_RULES}")
+
+    @property
+    def sources(self) -> dict[str, SourceModel]:
+        return {"objective": self.objective, "subjective": self.subjective}
+
+    def source_performance(self, source: str, cwl: Any) -> np.ndarray:
+        """P(S) of one source ('objective' or 'subjective'), elementwise."""
+        if source not in SOURCES:
+            raise InputError(f"unknown HPM source {source!r}: expected one of {SOURCES}")
+        return self.sources[source].performance(cwl)
+
+    def performance(self, objective: Any, subjective: Any) -> np.ndarray:
+        """P_h (Eq. 2) for broadcastable arrays of objective and subjective CWL."""
+        return (self.alpha * self.objective.performance(objective)
+                + self.beta * self.subjective.performance(subjective))
+
+    def team_performance(self, objective: Any, subjective: Any, axis: int = -1) -> np.ndarray:
+        """Mean of P_h over the operator axis (the paper's P_team)."""
+        return self.performance(objective, subjective).mean(axis=axis)
+
+    def next_state(self, objective: Any, subjective: Any, delta_cameras: Any
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """(S^o', S^s') after a change of cameras (Eq. 3 with each source's slope)."""
+        return (self.objective.shifted(objective, delta_cameras),
+                self.subjective.shifted(subjective, delta_cameras))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "alpha": float(self.alpha), "beta": float(self.beta),
+            "slope_rule": self.slope_rule, "area_rule": self.area_rule,
+            "sources": {name: model.to_dict() for name, model in self.sources.items()},
+            "inputs": dict(self.inputs),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "hpm") -> HumanPerformanceModel:
+        sources = data.get("sources")
+        if not isinstance(sources, dict):
+            raise InputError(f"{where}: no 'sources' object")
+        missing = [name for name in SOURCES if name not in sources]
+        if missing:
+            raise InputError(f"{where}: missing source(s) {', '.join(missing)}")
+        try:
+            alpha, beta = float(data.get("alpha", 0.5)), float(data.get("beta", 0.5))
+        except (TypeError, ValueError) as err:
+            raise InputError(f"{where}: alpha or beta is not a number ({err})") from err
+        return cls(
+            objective=SourceModel.from_dict(sources["objective"], f"{where}: sources.objective"),
+            subjective=SourceModel.from_dict(sources["subjective"], f"{where}: sources.subjective"),
+            alpha=alpha, beta=beta,
+            slope_rule=str(data.get("slope_rule", "fitted")),
+            area_rule=str(data.get("area_rule", "fitted")),
+            inputs={str(k): str(v) for k, v in (data.get("inputs") or {}).items()},
+        )
+
+    def to_json(self, path: Path | str) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n")
+
+    @classmethod
+    def from_json(cls, path: Path | str) -> HumanPerformanceModel:
+        """Load an hpm.json file, or the hpm.json inside an fit-hpm artifact folder."""
+        path = Path(path)
+        if path.is_dir():
+            path = path / "hpm.json"
+        if not path.is_file():
+            raise InputError(f"{path}: no such HPM file")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise InputError(f"{path}: not valid JSON ({err})") from err
+        return cls.from_dict(data, where=str(path))

@@ -1,0 +1,130 @@
+"""Per-trial (CWL, performance) points, the data every HPM fit is made from.
+
+A trial gives one point per source: its subjective CWL is its ISA rating, its
+objective CWL the mean of its windows' out-of-fold expected CWL, and its
+performance the paper's normalised score, score / the participant's mean score.
+
+A participant whose mean score is <= 0 has no meaningful normalisation (the
+ratio would flip sign or divide by zero); such a participant is dropped, with a
+warning and a record in the returned info, rather than shifted, because any
+shift would change the relative performances the Gaussian is fitted to.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mocas_tools.errors import InputError
+from mocas_tools.progress import status
+
+TRIAL_COLUMNS = ("participant", "trial", "cameras", "isa", "score")
+OOF_COLUMNS = ("participant", "trial", "expected_cwl")
+POINT_COLUMNS = ("participant", "trial", "cameras", "objective_cwl", "subjective_cwl", "performance")
+
+
+def _require_columns(frame: pd.DataFrame, columns, where: str) -> None:
+    missing = [name for name in columns if name not in frame.columns]
+    if missing:
+        raise InputError(f"{where}: missing column(s) {', '.join(missing)}")
+
+
+def _numeric(frame: pd.DataFrame, column: str, where: str) -> np.ndarray:
+    try:
+        values = pd.to_numeric(frame[column], errors="raise").to_numpy(dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{where}: column {column} is not numeric ({err})") from err
+    bad = ~np.isfinite(values)
+    if bad.any():
+        first = frame.loc[bad, ["participant", "trial"]].iloc[0]
+        raise InputError(f"{where}: {int(bad.sum())} non-finite value(s) in column {column} "
+                         f"(first: participant {first['participant']}, trial {first['trial']})")
+    return values
+
+
+def _keys(frame: pd.DataFrame, where: str) -> pd.DataFrame:
+    keys = pd.DataFrame({"participant": frame["participant"].astype(str).to_numpy()})
+    trial = pd.to_numeric(frame["trial"], errors="coerce")
+    if trial.isna().any() or (trial != trial.round()).any():
+        raise InputError(f"{where}: column trial holds non-integer values")
+    keys["trial"] = trial.astype(np.int64).to_numpy()
+    return keys
+
+
+def objective_cwl_per_trial(oof: pd.DataFrame, where: str = "oof.parquet") -> pd.DataFrame:
+    """Mean out-of-fold expected CWL of each trial's windows.
+
+    Returns columns participant, trial, objective_cwl, n_windows.
+    """
+    _require_columns(oof, OOF_COLUMNS, where)
+    if oof.empty:
+        raise InputError(f"{where}: no windows")
+    frame = _keys(oof, where)
+    frame["expected_cwl"] = _numeric(oof, "expected_cwl", where)
+    grouped = frame.groupby(["participant", "trial"], sort=True)["expected_cwl"]
+    return grouped.agg(objective_cwl="mean", n_windows="size").reset_index()
+
+
+def _objective_frame(objective_cwl: pd.DataFrame | pd.Series, where: str) -> pd.DataFrame:
+    if isinstance(objective_cwl, pd.Series):
+        if objective_cwl.index.nlevels != 2:
+            raise InputError(f"{where}: a Series of objective CWL must be indexed by (participant, trial)")
+        frame = objective_cwl.rename("objective_cwl").reset_index()
+        frame.columns = ["participant", "trial", "objective_cwl"]
+    else:
+        frame = objective_cwl
+    _require_columns(frame, ("participant", "trial", "objective_cwl"), where)
+    out = _keys(frame, where)
+    out["objective_cwl"] = _numeric(frame, "objective_cwl", where)
+    if out.duplicated(["participant", "trial"]).any():
+        raise InputError(f"{where}: more than one objective CWL for a (participant, trial)")
+    return out
+
+
+def trial_points(trials: pd.DataFrame, objective_cwl: pd.DataFrame | pd.Series,
+                 where: str = "trials.parquet", objective_where: str = "objective CWL"
+                 ) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """One row per trial: participant, trial, cameras, objective_cwl (NaN when
+    the trial has no windows), subjective_cwl, performance; and an info dict
+    (dropped participants, trials without an objective CWL)."""
+    _require_columns(trials, TRIAL_COLUMNS, where)
+    if trials.empty:
+        raise InputError(f"{where}: no trials")
+    points = _keys(trials, where)
+    if points.duplicated(["participant", "trial"]).any():
+        first = points[points.duplicated(["participant", "trial"])].iloc[0]
+        raise InputError(f"{where}: participant {first['participant']} trial {first['trial']} "
+                         "appears more than once")
+    points["cameras"] = _numeric(trials, "cameras", where)
+    points["subjective_cwl"] = _numeric(trials, "isa", where)
+    score = _numeric(trials, "score", where)
+
+    mean_score = pd.Series(score).groupby(points["participant"].to_numpy()).transform("mean").to_numpy()
+    keep = mean_score > 0
+    dropped = sorted(points.loc[~keep, "participant"].unique().tolist())
+    if dropped:
+        status(f"[yellow]fit-hpm: dropping participant(s) {', '.join(dropped)}: mean score <= 0, "
+               "so score / mean score is undefined[/yellow]")
+    points["performance"] = np.where(keep, score / np.where(keep, mean_score, 1.0), np.nan)
+    points = points[keep].reset_index(drop=True)
+    if points.empty:
+        raise InputError(f"{where}: every participant has a mean score <= 0; "
+                         "performance (score / mean score) is undefined")
+
+    objective = _objective_frame(objective_cwl, objective_where)
+    merged = points.merge(objective, on=["participant", "trial"], how="left", validate="one_to_one")
+    all_trials = _keys(trials, where)   # dropped participants' trials are known, not unknown
+    known = set(zip(all_trials["participant"], all_trials["trial"]))
+    unknown = [key for key in zip(objective["participant"], objective["trial"]) if key not in known]
+    if unknown:
+        raise InputError(f"{objective_where}: {len(unknown)} (participant, trial) pair(s) not in {where} "
+                         f"(first: {unknown[0][0]} trial {unknown[0][1]}); are these from another dataset?")
+    without_objective = int(merged["objective_cwl"].isna().sum())
+    if without_objective:
+        status(f"[yellow]fit-hpm: {without_objective} trial(s) have no windows, so no objective CWL; "
+               "they count for the subjective source only[/yellow]")
+    info = {"dropped_participants": dropped, "trials_without_objective_cwl": without_objective,
+            "n_trials": int(len(merged)), "n_participants": int(merged["participant"].nunique())}
+    return merged[list(POINT_COLUMNS)], info

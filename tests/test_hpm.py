@@ -1,0 +1,480 @@
+"""The human performance model: the model's arithmetic and contract, fitting,
+recovery of known parameters, slopes, bootstrap, bad input and the CLI stage."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from scipy.stats import norm
+
+import awac.cli
+from hpm_fit import HumanPerformanceModel, SourceModel, fit_hpm
+from hpm_fit.estimate import fit_hpm_detailed
+from hpm_fit.fit import fit_gaussian, gaussian, trapezoid_area
+from hpm_fit.points import objective_cwl_per_trial, trial_points
+from hpm_fit.slopes import cwl_per_camera
+from mocas_tools.artifacts import build, plan, verify
+from mocas_tools.errors import InputError
+
+FIXTURE = Path(__file__).parent / "data" / "hpm_fixture.json"
+
+# The known model the synthetic trials below are drawn from. The latent CWL is
+# on the ISA scale, so the subjective source sees it directly and the
+# objective source (the APM's 0..2 level) sees (latent + 2) / 2.
+TRUE_MU, TRUE_SIGMA = 0.4, 1.1
+TRUE_SUBJECTIVE_PER_CAMERA = 0.8
+CAMERAS_PER_TRIAL = (1, 2, 3, 4, 5, 1, 3, 5, 3)
+
+
+def synthetic_trials(seed: int, participants: int = 10, score_noise: float = 0.05):
+    """Trials whose score follows the known Gaussian of the latent CWL, with a
+    per-participant CWL offset and score scale (which normalisation removes)."""
+    rng = np.random.default_rng(seed)
+    trials, objective = [], []
+    for index in range(participants):
+        name = f"P{index + 1:02d}"
+        offset = rng.normal(0.0, 0.3)
+        scale = rng.uniform(20, 60)
+        for trial, cameras in enumerate(CAMERAS_PER_TRIAL, start=1):
+            latent = offset + TRUE_SUBJECTIVE_PER_CAMERA * (cameras - 3) + rng.normal(0.0, 0.2)
+            performance = gaussian(latent, TRUE_MU, TRUE_SIGMA, 2.0)
+            score = scale * performance * (1.0 + rng.normal(0.0, score_noise))
+            trials.append({"participant": name, "trial": trial, "cameras": cameras,
+                           "robot_speed": 100, "isa": latent, "score": score})
+            objective.append({"participant": name, "trial": trial, "objective_cwl": (latent + 2) / 2})
+    return pd.DataFrame(trials), pd.DataFrame(objective)
+
+
+def simple_model(**changes) -> HumanPerformanceModel:
+    objective = SourceModel(mu=1.0, sigma=0.7, A=1.2, cwl_range=(0.0, 2.0), cwl_per_camera=0.4)
+    subjective = SourceModel(mu=0.3, sigma=1.2, A=2.0, cwl_range=(-2.0, 2.0), cwl_per_camera=0.8)
+    return HumanPerformanceModel(objective=objective, subjective=subjective, **changes)
+
+
+# --- the model ------------------------------------------------------------------------
+
+
+def test_performance_is_the_weighted_sum_of_scaled_normal_densities():
+    model = simple_model(alpha=0.3, beta=0.7)
+    objective = np.linspace(0, 2, 7)
+    subjective = np.linspace(-2, 2, 7)
+    expected = (0.3 * 1.2 * norm.pdf(objective, 1.0, 0.7) + 0.7 * 2.0 * norm.pdf(subjective, 0.3, 1.2))
+    np.testing.assert_allclose(model.performance(objective, subjective), expected, rtol=1e-12)
+    np.testing.assert_allclose(model.source_performance("subjective", subjective),
+                               2.0 * norm.pdf(subjective, 0.3, 1.2), rtol=1e-12)
+
+
+def test_performance_broadcasts_over_operators_and_candidates():
+    model = simple_model()
+    rng = np.random.default_rng(0)
+    objective = rng.uniform(0, 2, size=(1000, 3))     # candidates x operators
+    subjective = rng.uniform(-2, 2, size=(1000, 3))
+    performance = model.performance(objective, subjective)
+    assert performance.shape == (1000, 3)
+    row = model.performance(objective[17], subjective[17])
+    np.testing.assert_allclose(performance[17], row)
+    team = model.team_performance(objective, subjective)
+    assert team.shape == (1000,)
+    np.testing.assert_allclose(team[17], row.mean())
+    # a scalar subjective CWL broadcasts against an array of objective CWL
+    assert model.performance(objective, 0.0).shape == (1000, 3)
+    # operators on axis 0
+    np.testing.assert_allclose(model.team_performance(objective.T, subjective.T, axis=0), team)
+
+
+def test_next_state_uses_each_sources_slope():
+    model = simple_model()
+    objective, subjective = model.next_state(np.array([0.5, 1.0]), np.array([0.0, 1.0]), np.array([2, -1]))
+    np.testing.assert_allclose(objective, [0.5 + 0.8, 1.0 - 0.4])
+    np.testing.assert_allclose(subjective, [0.0 + 1.6, 1.0 - 0.8])
+
+
+def test_json_round_trip_and_the_shared_fixture(tmp_path):
+    model = HumanPerformanceModel.from_json(FIXTURE)
+    assert model.objective.cwl_per_camera == 0.4
+    assert model.subjective.cwl_range == (-2.0, 2.0)
+    assert model.objective.mu_ci == (0.9, 1.1)
+    path = tmp_path / "hpm.json"
+    model.to_json(path)
+    again = HumanPerformanceModel.from_json(path)
+    assert again.to_dict() == model.to_dict()
+    grid = np.linspace(-2, 2, 11)
+    np.testing.assert_array_equal(again.performance(grid / 2 + 1, grid), model.performance(grid / 2 + 1, grid))
+    # a fit-hpm artifact folder is accepted in place of its hpm.json
+    assert HumanPerformanceModel.from_json(tmp_path).to_dict() == model.to_dict()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["sources"].pop("objective"), "missing source"),
+    (lambda d: d["sources"]["subjective"].update(sigma=0.0), "sigma"),
+    (lambda d: d["sources"]["objective"].pop("cwl_range"), "cwl_range"),
+    (lambda d: d["sources"]["objective"].update(A=-1.0), "A=-1"),
+    (lambda d: d["sources"]["objective"].update(mu="high"), "not a number"),
+    (lambda d: d.update(slope_rule="steep"), "slope_rule"),
+])
+def test_from_json_rejects_a_broken_file(tmp_path, edit, message):
+    data = json.loads(FIXTURE.read_text())
+    edit(data)
+    path = tmp_path / "hpm.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(InputError, match=message):
+        HumanPerformanceModel.from_json(path)
+
+
+# --- fitting one source -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_fit_recovers_mu_and_sigma_of_a_noisy_gaussian(seed):
+    # Stated tolerance: |mu error| < 0.1 and sigma within 10 % with 90 points and
+    # noise sd 0.05 (about 7 % of the peak); the worst of 50 seeds is 0.053 / 4.3 %.
+    rng = np.random.default_rng(seed)
+    cwl = rng.uniform(-2, 2, 90)
+    performance = gaussian(cwl, 0.4, 1.0, 2.0) + rng.normal(0, 0.05, cwl.size)
+    fit = fit_gaussian(cwl, performance)
+    assert abs(fit.mu - 0.4) < 0.1
+    assert abs(fit.sigma / 1.0 - 1) < 0.1
+    assert abs(fit.A / 2.0 - 1) < 0.1
+    assert 0.8 < fit.r2 < 1.0
+    assert fit.peak_in_range
+    assert fit.cwl_range == (cwl.min(), cwl.max())
+
+
+def test_trapezoid_area_is_the_trapezoidal_rule_not_the_papers_formula():
+    cwl = np.array([0.0, 1.0, 2.0, 3.0])
+    performance = np.array([3.0, 2.0, 2.0, 1.0])
+    # (1)(3+2)/2 + (1)(2+2)/2 + (1)(2+1)/2 = 6; the paper's printed sum of
+    # (x1-x0)(y1-y0)/2 gives -1 for these points.
+    assert trapezoid_area(cwl, performance) == pytest.approx(6.0)
+    # a straight line is integrated exactly
+    line = np.linspace(-2, 2, 9)
+    assert trapezoid_area(line, 2 * line + 5) == pytest.approx(20.0)
+
+
+def test_trapezoid_area_averages_tied_levels_so_order_does_not_matter():
+    cwl = np.array([0, 0, 1, 1, 2, 2], dtype=float)
+    performance = np.array([1.0, 3.0, 2.0, 4.0, 0.0, 2.0])
+    area = trapezoid_area(cwl, performance)
+    assert area == pytest.approx((2 + 3) / 2 + (3 + 1) / 2)
+    order = np.random.default_rng(0).permutation(cwl.size)
+    assert trapezoid_area(cwl[order], performance[order]) == pytest.approx(area)
+
+
+def test_trapezoid_area_rule_fixes_A_and_fits_the_rest():
+    rng = np.random.default_rng(3)
+    cwl = rng.uniform(-2, 2, 80)
+    performance = gaussian(cwl, 0.2, 0.9, 1.5) + rng.normal(0, 0.03, cwl.size)
+    fit = fit_gaussian(cwl, performance, area_rule="trapezoid")
+    assert fit.A == pytest.approx(trapezoid_area(cwl, performance))
+    # Most of the mass lies inside [-2, 2], so the fixed area is close and the
+    # peak is still found.
+    assert abs(fit.mu - 0.2) < 0.15
+
+
+def test_peak_outside_the_data_range_is_flagged():
+    cwl = np.linspace(-2, 0, 30)          # only the rising side of a peak at 1.5
+    performance = gaussian(cwl, 1.5, 1.0, 2.0) + np.random.default_rng(0).normal(0, 0.005, 30)
+    fit = fit_gaussian(cwl, performance)
+    assert not fit.peak_in_range
+    assert fit.mu > 0
+
+
+def test_a_spike_on_integer_levels_stops_at_half_the_level_gap_and_is_flagged():
+    cwl = np.tile(np.arange(-2.0, 3.0), 4)
+    performance = np.where(cwl == 0, 1.0, 0.0) + np.random.default_rng(1).normal(0, 0.01, cwl.size)
+    fit = fit_gaussian(cwl, performance)
+    assert fit.sigma == pytest.approx(0.5, rel=1e-3)
+    assert fit.sigma_at_bound
+    assert abs(fit.mu) < 0.1
+    smooth = fit_gaussian(cwl, gaussian(cwl, 0.3, 1.2, 2.0))
+    assert not smooth.sigma_at_bound
+
+
+@pytest.mark.parametrize("cwl, performance, message", [
+    (np.arange(5.0), np.arange(5.0), "need at least"),
+    (np.full(10, 1.0), np.arange(10.0), "constant"),
+    (np.array([0, 1] * 5, dtype=float), np.arange(10.0), "distinct CWL"),
+    (np.arange(10.0), np.full(10, 0.7), "performances are equal"),
+    (np.r_[np.arange(9.0), np.nan], np.arange(10.0), "non-finite CWL"),
+    (np.arange(10.0), np.r_[np.arange(9.0), np.inf], "non-finite performance"),
+])
+def test_fit_rejects_unfittable_points(cwl, performance, message):
+    with pytest.raises(InputError, match=message):
+        fit_gaussian(cwl, performance, source="subjective CWL")
+
+
+# --- points and slopes ---------------------------------------------------------------------
+
+
+def test_performance_is_score_over_the_participants_mean_score():
+    trials = pd.DataFrame({"participant": ["P01"] * 3 + ["P02"] * 3, "trial": [1, 2, 3] * 2,
+                           "cameras": [1, 3, 5] * 2, "isa": [-1, 0, 1] * 2,
+                           "score": [2.0, 4.0, 6.0, 10.0, 10.0, 40.0]})
+    objective = pd.DataFrame({"participant": ["P01", "P02"], "trial": [1, 3], "objective_cwl": [0.2, 1.8]})
+    points, info = trial_points(trials, objective)
+    np.testing.assert_allclose(points["performance"], [0.5, 1.0, 1.5, 0.5, 0.5, 2.0])
+    assert points["objective_cwl"].isna().sum() == 4
+    assert info["trials_without_objective_cwl"] == 4
+
+
+def test_a_participant_with_mean_score_at_most_zero_is_dropped():
+    trials = pd.DataFrame({"participant": ["P01"] * 2 + ["P02"] * 2, "trial": [1, 2] * 2,
+                           "cameras": [1, 5] * 2, "isa": [0, 1] * 2, "score": [1.0, 3.0, -2.0, 1.0]})
+    objective = pd.DataFrame({"participant": ["P01"], "trial": [1], "objective_cwl": [0.5]})
+    points, info = trial_points(trials, objective)
+    assert info["dropped_participants"] == ["P02"]
+    assert set(points["participant"]) == {"P01"}
+    trials["score"] = [0.0, 0.0, -2.0, 1.0]
+    with pytest.raises(InputError, match="mean score <= 0"):
+        trial_points(trials, objective)
+
+
+def test_objective_cwl_is_the_mean_of_a_trials_windows():
+    oof = pd.DataFrame({"participant": ["P01"] * 4 + ["P02"], "trial": [1, 1, 2, 2, 1],
+                        "window": [0, 1, 0, 1, 0], "expected_cwl": [0.0, 1.0, 2.0, 1.5, 0.3]})
+    per_trial = objective_cwl_per_trial(oof)
+    assert per_trial["objective_cwl"].tolist() == [0.5, 1.75, 0.3]
+    assert per_trial["n_windows"].tolist() == [2, 2, 1]
+    oof.loc[2, "expected_cwl"] = np.nan
+    with pytest.raises(InputError, match="non-finite value.*expected_cwl"):
+        objective_cwl_per_trial(oof)
+
+
+@pytest.mark.parametrize("column", ["participant", "trial", "cameras", "isa", "score"])
+def test_a_missing_trials_column_is_named(column):
+    trials, objective = synthetic_trials(0, participants=3)
+    with pytest.raises(InputError, match=f"missing column.*{column}"):
+        trial_points(trials.drop(columns=column), objective)
+
+
+def test_objective_cwl_for_unknown_trials_is_rejected():
+    trials, objective = synthetic_trials(0, participants=3)
+    objective.loc[0, "participant"] = "P99"
+    with pytest.raises(InputError, match="not in"):
+        trial_points(trials, objective)
+
+
+def test_slope_with_participant_intercepts_matches_dummy_regression():
+    rng = np.random.default_rng(5)
+    participant = np.repeat(np.arange(6), 9)
+    cameras = rng.integers(1, 6, participant.size).astype(float)
+    # Offsets that correlate with who saw more cameras bias a pooled slope.
+    offsets = np.array([3.0, -2.0, 1.0, 0.0, -1.0, 2.0])
+    cameras += (offsets[participant] > 0)
+    cwl = offsets[participant] + 0.45 * cameras + rng.normal(0, 0.1, participant.size)
+    slope = cwl_per_camera(cameras, cwl, participant)
+    design = np.column_stack([cameras, np.eye(6)[participant]])
+    expected = np.linalg.lstsq(design, cwl, rcond=None)[0][0]
+    assert slope == pytest.approx(expected, rel=1e-10)
+    assert abs(slope - 0.45) < 0.05
+    pooled = np.polyfit(cameras, cwl, 1)[0]
+    assert abs(pooled - 0.45) > 0.2   # the intercepts are what makes the estimate right
+
+
+def test_slope_needs_camera_variation_within_a_participant():
+    with pytest.raises(InputError, match="never varies"):
+        cwl_per_camera([1, 1, 3, 3], [0.0, 0.1, 1.0, 1.2], ["P01", "P01", "P02", "P02"])
+
+
+# --- the whole fit ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fit_hpm_recovers_the_known_model_within_its_intervals(seed):
+    trials, objective = synthetic_trials(seed)
+    hpm = fit_hpm(trials, objective, n_bootstrap=60, seed=seed)
+    subjective, objective_source = hpm["sources"]["subjective"], hpm["sources"]["objective"]
+    assert subjective["mu_ci"][0] <= TRUE_MU <= subjective["mu_ci"][1]
+    assert objective_source["mu_ci"][0] <= (TRUE_MU + 2) / 2 <= objective_source["mu_ci"][1]
+    assert abs(subjective["mu"] - TRUE_MU) < 0.15
+    assert abs(subjective["sigma"] / TRUE_SIGMA - 1) < 0.15
+    assert abs(objective_source["sigma"] / (TRUE_SIGMA / 2) - 1) < 0.15
+    # The slope's interval is narrow (the trial noise is small), so its check
+    # is a tolerance rather than coverage, which fails 5 % of draws by design.
+    assert abs(subjective["cwl_per_camera"] - TRUE_SUBJECTIVE_PER_CAMERA) < 0.05
+    assert objective_source["cwl_per_camera"] == pytest.approx(subjective["cwl_per_camera"] / 2)
+    for source in (subjective, objective_source):
+        assert source["n_points"] == len(trials)
+        for key in ("mu", "sigma", "cwl_per_camera"):
+            low, high = source[f"{key}_ci"]
+            assert low <= source[key] <= high
+        assert 0 < source["A_ci"][0] < source["A_ci"][1]
+    json.dumps(hpm, allow_nan=False)   # hpm.json must be strict JSON
+
+
+def test_fit_hpm_is_deterministic_for_a_seed():
+    trials, objective = synthetic_trials(7, participants=6)
+    first = fit_hpm(trials, objective, n_bootstrap=20, seed=3)
+    assert fit_hpm(trials, objective, n_bootstrap=20, seed=3) == first
+    other = fit_hpm(trials, objective, n_bootstrap=20, seed=4)
+    assert other["sources"]["subjective"]["mu"] == first["sources"]["subjective"]["mu"]
+    assert other["sources"]["subjective"]["mu_ci"] != first["sources"]["subjective"]["mu_ci"]
+
+
+def test_unit_slope_rule_keeps_the_papers_one_cwl_per_camera():
+    trials, objective = synthetic_trials(1, participants=5)
+    detailed = fit_hpm_detailed(trials, objective, slope_rule="unit", n_bootstrap=0)
+    for source in detailed.model.sources.values():
+        assert source.cwl_per_camera == 1.0
+        assert source.mu_ci is None
+    assert detailed.info["fitted_cwl_per_camera"]["subjective"] == pytest.approx(
+        TRUE_SUBJECTIVE_PER_CAMERA, abs=0.1)
+
+
+def test_fit_hpm_objective_cwl_as_a_series():
+    trials, objective = synthetic_trials(2, participants=4)
+    series = objective.set_index(["participant", "trial"])["objective_cwl"]
+    assert fit_hpm(trials, series, n_bootstrap=0) == fit_hpm(trials, objective, n_bootstrap=0)
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"alpha": 0.0, "beta": 0.0}, "both 0"),
+    ({"alpha": -1.0}, "alpha"),
+    ({"slope_rule": "steep"}, "slope-rule"),
+    ({"n_bootstrap": 3}, "bootstrap"),
+])
+def test_fit_hpm_rejects_bad_options(options, message):
+    trials, objective = synthetic_trials(0, participants=3)
+    with pytest.raises(InputError, match=message):
+        fit_hpm(trials, objective, **options)
+
+
+def test_fit_hpm_rejects_all_equal_performance_and_constant_cwl():
+    trials, objective = synthetic_trials(0, participants=4)
+    flat = trials.assign(score=5.0)
+    with pytest.raises(InputError, match="performances are equal"):
+        fit_hpm(flat, objective, n_bootstrap=0)
+    with pytest.raises(InputError, match="objective CWL.*constant"):
+        fit_hpm(trials, objective.assign(objective_cwl=1.0), n_bootstrap=0)
+    with pytest.raises(InputError, match="non-finite value.*isa"):
+        fit_hpm(trials.assign(isa=np.where(trials.index == 3, np.nan, trials["isa"])), objective)
+
+
+# --- the CLI stage ----------------------------------------------------------------------------
+
+
+def _fake_upstream(root: Path, trials: pd.DataFrame, objective: pd.DataFrame, expected_cwl_nan=False):
+    """A tiny prepare artifact (trials.parquet) and fit-apm artifact (oof.parquet)."""
+    def fill_dataset(writer):
+        pq.write_table(pa.Table.from_pandas(trials, preserve_index=False), writer.folder / "trials.parquet")
+
+    windows = objective.loc[objective.index.repeat(2)].reset_index(drop=True)
+    windows["window"] = np.tile([0, 1], len(objective))
+    # two windows whose mean is the trial's objective CWL
+    windows["expected_cwl"] = windows["objective_cwl"] + np.tile([-0.05, 0.05], len(objective))
+    if expected_cwl_nan:
+        windows.loc[1, "expected_cwl"] = np.nan
+    windows["label"], windows["fold"] = 1, 0
+    oof = windows.drop(columns="objective_cwl")
+
+    def fill_apm(writer):
+        pq.write_table(pa.Table.from_pandas(oof, preserve_index=False), writer.folder / "oof.parquet")
+
+    dataset = build(plan(root / "datasets", "tiny", "prepare", 1, {"n": len(trials)}), fill_dataset)
+    apm = build(plan(root / "checkpoints" / "apm", "tiny", "fit-apm", 1, {"nan": expected_cwl_nan},
+                     {"dataset": verify(dataset)["fingerprint"]}), fill_apm)
+    return dataset, apm
+
+
+@pytest.fixture
+def cli(monkeypatch):
+    # Only this stage's command, so the test does not depend on other stages'
+    # modules being importable.
+    monkeypatch.setattr(awac.cli, "COMMAND_MODULES", ("fit-hpm",))
+    return awac.cli.main
+
+
+def test_cli_writes_hpm_json_and_figure_and_reuses_them(tmp_path, cli, capsys):
+    trials, objective = synthetic_trials(4, participants=6)
+    dataset, apm = _fake_upstream(tmp_path, trials, objective)
+    argv = ["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), "--root", str(tmp_path),
+            "--bootstrap", "20", "--quiet"]
+    assert cli(argv) == 0
+    path = Path(capsys.readouterr().out.strip().splitlines()[-1])
+    assert path.parent == tmp_path / "checkpoints" / "hpm" and path.name.startswith("hpm-")
+    manifest = verify(path, "fit-hpm")
+    assert manifest["inputs"] == {"dataset": verify(dataset)["fingerprint"], "apm": verify(apm)["fingerprint"]}
+    hpm = json.loads((path / "hpm.json").read_text())
+    assert set(hpm) >= {"alpha", "beta", "slope_rule", "sources", "inputs"}
+    assert hpm["inputs"] == manifest["inputs"]
+    expected_keys = {"mu", "sigma", "A", "mu_ci", "sigma_ci", "A_ci", "r2", "cwl_range",
+                     "cwl_per_camera", "cwl_per_camera_ci", "n_points"}
+    for source in ("objective", "subjective"):
+        assert expected_keys <= set(hpm["sources"][source])
+    # the stage's fit is the pure function's fit on the same per-trial points
+    direct = fit_hpm(trials, objective, n_bootstrap=20, seed=0)
+    assert hpm["sources"]["subjective"] == direct["sources"]["subjective"]
+    assert hpm["sources"]["objective"]["mu"] == pytest.approx(direct["sources"]["objective"]["mu"])
+    assert (path / "hpm.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    model = HumanPerformanceModel.from_json(path / "hpm.json")
+    assert model.performance(np.array([1.0]), np.array([0.0])).shape == (1,)
+    # unchanged inputs and options: the same folder, reused
+    assert cli(argv) == 0
+    assert Path(capsys.readouterr().out.strip().splitlines()[-1]) == path
+
+
+@pytest.mark.parametrize("option, message", [(["--alpha", "nan"], "--alpha nan"),
+                                             (["--bootstrap", "-1"], "--bootstrap -1")])
+def test_cli_rejects_bad_options_before_reading_anything(tmp_path, cli, capsys, option, message):
+    code = cli(["fit-hpm", "--dataset", str(tmp_path / "none"), "--apm", str(tmp_path / "none"),
+                "--root", str(tmp_path), "--quiet", *option])
+    assert code == awac.cli.EXIT_BAD_INPUT
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("problem", ["nan_window", "constant_isa", "wrong_stage", "missing_score",
+                                     "too_few", "equal_scores"])
+def test_cli_bad_input_is_one_line_and_leaves_no_artifact(tmp_path, cli, capsys, problem):
+    trials, objective = synthetic_trials(4, participants=4)
+    if problem == "constant_isa":
+        trials["isa"] = 1.0
+    if problem == "missing_score":
+        trials = trials.drop(columns="score")
+    if problem == "too_few":
+        trials, objective = trials.iloc[:4], objective.iloc[:4]
+    if problem == "equal_scores":
+        trials["score"] = 12.0
+    dataset, apm = _fake_upstream(tmp_path, trials, objective, expected_cwl_nan=problem == "nan_window")
+    if problem == "wrong_stage":
+        apm = dataset
+    code = cli(["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), "--root", str(tmp_path),
+                "--bootstrap", "0", "--quiet"])
+    assert code == awac.cli.EXIT_BAD_INPUT
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and error.startswith("awac fit-hpm: error:")
+    assert {"nan_window": "non-finite", "constant_isa": "constant", "wrong_stage": "expected 'fit-apm'",
+            "missing_score": "score", "too_few": "need at least",
+            "equal_scores": "performances are equal"}[problem] in error
+    hpm_dir = tmp_path / "checkpoints" / "hpm"
+    assert not hpm_dir.exists() or list(hpm_dir.iterdir()) == []
+
+
+# --- the synthetic cohort ---------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_subjective_peak_recovers_the_tiny_cohorts_optimum(tmp_path):
+    from fixtures import make_tiny_cohort
+    from mocas_tools.synthetic.model import objective_level
+    from mocas_tools.synthetic.params import preset_params
+
+    folder = make_tiny_cohort(tmp_path / "tiny", seed=1)
+    truth = json.loads((folder / "truth.json").read_text())
+    trials = pd.read_csv(folder / "trials.csv")
+    # The subjective source needs no APM; the objective CWL fit_hpm also wants
+    # is an ideal APM's level of each trial's true mean latent CWL.
+    params = preset_params(truth["preset"])
+    objective = pd.DataFrame([{"participant": trial["participant"], "trial": trial["trial"],
+                               "objective_cwl": objective_level(params, trial["trial_mean_latent"])}
+                              for trial in truth["trials"]])
+    hpm = fit_hpm(trials, objective, n_bootstrap=200, seed=0)
+    subjective = hpm["sources"]["subjective"]
+    true_mu = truth["subjective"]["mu"]           # the latent optimum on the ISA scale
+    assert subjective["mu_ci"][0] <= true_mu <= subjective["mu_ci"][1]
+    assert abs(subjective["mu"] - true_mu) < 0.5  # of the ISA's 4 units
