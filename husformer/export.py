@@ -1,0 +1,145 @@
+"""Saving and loading a Husformer as a plain file, and exporting it to ONNX.
+
+A saved model is ``{"format": "awac-husformer", "format_version": 1,
+"config": HusformerConfig.to_dict(), "state_dict": {...}, "info": {...}}``:
+plain values and tensors only, so it loads with
+``torch.load(path, weights_only=True)`` and nothing is ever unpickled. The
+state dict includes the normalisation buffers, so inference needs nothing
+outside the file.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import torch
+
+from husformer.model import Husformer, HusformerConfig
+from mocas_tools.errors import InputError
+
+FORMAT = "awac-husformer"
+FORMAT_VERSION = 1
+ONNX_OPSET = 17  # LayerNormalization is a single ONNX op from opset 17
+
+
+def checkpoint_dict(model: Husformer, info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """What `save_model` writes: plain values and CPU tensors."""
+    state = {key: value.detach().cpu().clone().contiguous()
+             for key, value in model.state_dict().items()}
+    return {"format": FORMAT, "format_version": FORMAT_VERSION,
+            "config": model.config.to_dict(), "state_dict": state, "info": dict(info or {})}
+
+
+def save_model(path: Path | str, model: Husformer, info: Mapping[str, Any] | None = None) -> Path:
+    """Write ``model`` to ``path`` (atomically: a partial file never appears).
+
+    ``info`` is optional plain JSON-like metadata (fold, metrics, data).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = path.with_name(path.name + ".incomplete")
+    try:
+        torch.save(checkpoint_dict(model, info), staging)
+        os.replace(staging, path)
+    finally:
+        staging.unlink(missing_ok=True)
+    return path
+
+
+def read_checkpoint(path: Path | str) -> dict[str, Any]:
+    """The checkpoint dict of a saved model, validated (no model built)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such Husformer model file")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for foreign or corrupt files
+        raise InputError(f"{path}: not a loadable Husformer model ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''})") from err
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
+        raise InputError(f"{path}: not an {FORMAT} model file")
+    version = checkpoint.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise InputError(f"{path}: {FORMAT} format version {version!r} is newer than this "
+                         f"awac reads ({FORMAT_VERSION}); upgrade awac")
+    if not isinstance(checkpoint.get("config"), dict) or not isinstance(
+            checkpoint.get("state_dict"), dict):
+        raise InputError(f"{path}: {FORMAT} file without config or state_dict")
+    return checkpoint
+
+
+def model_from_checkpoint(checkpoint: Mapping[str, Any], source: str = "checkpoint") -> Husformer:
+    try:
+        config = HusformerConfig.from_dict(checkpoint["config"])
+    except InputError as err:
+        raise InputError(f"{source}: bad config: {err}") from err
+    model = Husformer(config)
+    try:
+        model.load_state_dict(checkpoint["state_dict"], strict=True)
+    except RuntimeError as err:
+        first = str(err).splitlines()
+        raise InputError(f"{source}: weights do not fit its config "
+                         f"({' '.join(line.strip() for line in first[:3])})") from err
+    return model.eval()
+
+
+def load_model(path: Path | str) -> Husformer:
+    """A Husformer from a file written by `save_model`, in eval mode."""
+    return model_from_checkpoint(read_checkpoint(path), str(path))
+
+
+class _PositionalHusformer(torch.nn.Module):
+    """Husformer with windows as positional inputs: what ONNX export needs."""
+
+    def __init__(self, model: Husformer) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, *windows: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(self.model.forward_tensors(*windows), dim=-1)
+
+
+def export_onnx(model: Husformer, target: Path | str | BinaryIO) -> Path | BinaryIO:
+    """Export ``model`` to ONNX (a file path, or a binary buffer to fill):
+    inputs ``input_<i>`` (B, C, T) in model order with a dynamic batch axis;
+    output ``proba`` (B, n_classes), softmaxed.
+
+    Uses the TorchScript exporter (``dynamo=False``): the dynamo exporter needs
+    onnxscript, which awac does not depend on, and gives the same graph here.
+    """
+    config = model.config
+    was_training = model.training
+    model.eval()
+    example = tuple(torch.zeros(1, m["channels"], m["samples"]) for m in config.modalities)
+    names = [f"input_{index}" for index in range(len(config.modalities))]
+    dynamic_axes = {name: {0: "batch"} for name in names} | {"proba": {0: "batch"}}
+
+    def export(destination: str | BinaryIO) -> None:
+        with warnings.catch_warnings():
+            # The legacy exporter warns that it is deprecated; it is the one
+            # that works without onnxscript.
+            warnings.simplefilter("ignore")
+            torch.onnx.export(_PositionalHusformer(model), example, destination,
+                              input_names=names, output_names=["proba"],
+                              dynamic_axes=dynamic_axes, opset_version=ONNX_OPSET,
+                              dynamo=False)
+
+    try:
+        if not isinstance(target, (str, os.PathLike)):
+            export(target)
+            return target
+        path = Path(target)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staging = path.with_name(path.name + ".incomplete")
+        try:
+            export(str(staging))
+            os.replace(staging, path)
+        finally:
+            staging.unlink(missing_ok=True)
+        return path
+    finally:
+        model.train(was_training)

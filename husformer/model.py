@@ -1,0 +1,512 @@
+"""The Husformer network (Wang et al., IEEE TCDS 2024) for any set of modalities.
+
+One class, built from a `HusformerConfig` of plain values that travels with
+the weights (see `husformer.export`). The computation is the original's
+(../shared/design/husformer.md):
+
+- every modality's window (C channels x T samples) becomes tokens: one token
+  per channel embedded from its samples ("channel" mode, the original), or one
+  token per patch of `patch_samples` samples holding all channels of that
+  patch ("time" mode);
+- a bias-free linear projection per modality to `width`;
+- one cross-modal encoder per modality: the query is the modality's tokens,
+  key/value the concatenation of all modalities' tokens; pre-LayerNorm blocks,
+  sinusoidal positions, embeddings scaled by sqrt(width), FFN x4 with ReLU;
+- a self-attention encoder over the concatenated cross-modal outputs;
+- a learned weighted sum over tokens, a residual two-layer projection and a
+  logit per class.
+
+How it is made fast without changing the function (each is exact algebra, not
+an approximation; tests compare against a plain implementation):
+
+- Positions are precomputed buffers; attention is
+  `scaled_dot_product_attention`; nothing is allocated per call besides
+  activations.
+- Modalities with the same token count share one *stacked* encoder: their
+  weights are stacked on a modality axis and one batched matmul serves them
+  all, so the 5 cross-modal encoders of raw MOCAS run as 3 (2 in time mode).
+- Key and value of a cross-modal encoder are the encoder's *input* at every
+  layer (as in the original). Their LayerNorm statistics are therefore the same
+  for every layer; only the affine part differs, and an affine followed by a
+  linear map is one linear map. So the keys and values of all layers of all
+  modalities of a group come from one LayerNorm and one matmul with folded
+  weights, instead of layers x modalities separate LayerNorm + projection
+  pairs. The stored parameters stay the original's (LayerNorm gain and bias,
+  projection weight and bias): the folding happens in forward.
+
+Differences from the original code, on purpose: a 3-logit classifier (the
+original fell back to one output), the embedded key/value tokens and their
+embedding-dropout mask are shared by every cross-modal encoder and by key and
+value (the original embedded them per encoder and drew separate masks for key
+and value of the same tensor; this only changes which units dropout removes
+together in training, not the function at inference), positions count
+1..L regardless of the input's values (the original's fairseq positions gave
+position 0, a zero vector, to a token whose first feature was exactly 0.0), and
+per-modality input normalisation lives inside the model as buffers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mocas_tools.errors import InputError
+
+TOKEN_MODES = ("channel", "time")
+DEFAULT_LABELS = ("low", "medium", "high")
+
+# The shapes the original code feeds Husformer for MOCAS (channels x samples).
+# The names are ours; only the shapes matter for parameter counts and speed.
+RAW_MOCAS_MODALITIES: tuple[dict[str, Any], ...] = (
+    {"name": "eda", "channels": 1, "samples": 6},
+    {"name": "bvp", "channels": 1, "samples": 128},
+    {"name": "eeg", "channels": 5, "samples": 128},
+    {"name": "pow", "channels": 25, "samples": 8},
+    {"name": "hr", "channels": 1, "samples": 1},
+)
+
+# A channel whose training-set standard deviation is below this is constant:
+# it is centred but not scaled (dividing by ~0 would blow it up).
+MIN_STD = 1e-6
+
+
+@dataclass
+class HusformerConfig:
+    """Everything that defines a Husformer, as plain JSON values.
+
+    ``modalities`` is the ordered list of ``{"name", "channels", "samples"}``
+    (optionally ``"rate_hz"`` and ``"channel_names"``, which inference uses to
+    resample streams); the order is the model's input order.
+    """
+
+    modalities: list[dict[str, Any]]
+    width: int = 30
+    layers: int = 5
+    heads: int = 5
+    attn_dropout: float = 0.1
+    relu_dropout: float = 0.1
+    res_dropout: float = 0.1
+    embed_dropout: float = 0.1
+    out_dropout: float = 0.0
+    token_mode: str = "channel"
+    patch_samples: int = 16
+    n_classes: int = 3
+    labels: list[str] = field(default_factory=lambda: list(DEFAULT_LABELS))
+
+    def __post_init__(self) -> None:
+        self.modalities = [self._modality(entry) for entry in self.modalities]
+        self.labels = [str(label) for label in self.labels]
+        self.validate()
+
+    @staticmethod
+    def _modality(entry: Mapping[str, Any]) -> dict[str, Any]:
+        try:
+            modality = {"name": str(entry["name"]), "channels": int(entry["channels"]),
+                        "samples": int(entry["samples"])}
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"Husformer modality {dict(entry)!r}: needs name, channels "
+                             f"and samples ({err})") from err
+        if entry.get("rate_hz") is not None:
+            modality["rate_hz"] = float(entry["rate_hz"])
+        if entry.get("channel_names"):
+            modality["channel_names"] = [str(name) for name in entry["channel_names"]]
+        return modality
+
+    def validate(self) -> None:
+        if not self.modalities:
+            raise InputError("Husformer config: no modalities")
+        names = [m["name"] for m in self.modalities]
+        if len(set(names)) != len(names):
+            raise InputError(f"Husformer config: duplicate modality names in {names}")
+        for m in self.modalities:
+            if m["channels"] < 1 or m["samples"] < 1:
+                raise InputError(f"Husformer modality {m['name']!r}: channels and samples "
+                                 f"must be >= 1, got {m['channels']} x {m['samples']}")
+            if m.get("rate_hz") is not None and not m["rate_hz"] > 0:
+                raise InputError(f"Husformer modality {m['name']!r}: rate_hz must be > 0")
+            if len(m.get("channel_names", [])) not in (0, m["channels"]):
+                raise InputError(f"Husformer modality {m['name']!r}: {len(m['channel_names'])} "
+                                 f"channel names for {m['channels']} channels")
+        if self.width < 1 or self.heads < 1 or self.width % self.heads:
+            raise InputError(f"Husformer config: width {self.width} must be a positive "
+                             f"multiple of heads {self.heads}")
+        if self.layers < 1:
+            raise InputError(f"Husformer config: layers must be >= 1, got {self.layers}")
+        for name in ("attn_dropout", "relu_dropout", "res_dropout", "embed_dropout", "out_dropout"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise InputError(f"Husformer config: {name} must be in [0, 1), got {value}")
+        if self.token_mode not in TOKEN_MODES:
+            raise InputError(f"Husformer config: token_mode must be one of {TOKEN_MODES}, "
+                             f"got {self.token_mode!r}")
+        if self.patch_samples < 1:
+            raise InputError(f"Husformer config: patch_samples must be >= 1, got {self.patch_samples}")
+        if self.n_classes < 2 or len(self.labels) != self.n_classes:
+            raise InputError(f"Husformer config: {self.n_classes} classes but labels {self.labels}")
+
+    # -- derived shapes ---------------------------------------------------
+    @property
+    def modality_names(self) -> list[str]:
+        return [m["name"] for m in self.modalities]
+
+    def patch_length(self, modality: Mapping[str, Any]) -> int:
+        """Samples per token in time mode (a short window is a single patch)."""
+        return min(self.patch_samples, int(modality["samples"]))
+
+    def tokens(self, modality: Mapping[str, Any]) -> int:
+        if self.token_mode == "channel":
+            return int(modality["channels"])
+        return math.ceil(int(modality["samples"]) / self.patch_length(modality))
+
+    def token_features(self, modality: Mapping[str, Any]) -> int:
+        if self.token_mode == "channel":
+            return int(modality["samples"])
+        return int(modality["channels"]) * self.patch_length(modality)
+
+    @property
+    def total_tokens(self) -> int:
+        return sum(self.tokens(m) for m in self.modalities)
+
+    # -- plain-value round trip ---------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> HusformerConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise InputError(f"Husformer config: unknown keys {unknown}")
+        if "modalities" not in values:
+            raise InputError("Husformer config: missing 'modalities'")
+        return cls(**dict(values))
+
+    @classmethod
+    def from_manifest(cls, modalities: Mapping[str, Mapping[str, Any]],
+                      labels: Sequence[str] | None = None, **overrides: Any) -> HusformerConfig:
+        """From a prepared dataset's ``manifest["info"]["modalities"]`` (model order)."""
+        entries = [{"name": name, **dict(entry)} for name, entry in modalities.items()]
+        if labels is not None:
+            overrides.setdefault("labels", list(labels))
+            overrides.setdefault("n_classes", len(labels))
+        return cls(modalities=entries, **overrides)
+
+
+def sinusoidal_positions(count: int, width: int) -> Tensor:
+    """fairseq/MulT sinusoidal table for positions 1..count: (count, width).
+
+    The original indexes a table built with padding index 0 by positions
+    starting at 1, half sines then half cosines, a zero column for odd widths.
+    """
+    half = width // 2
+    step = math.log(10000) / max(half - 1, 1)
+    frequencies = torch.exp(torch.arange(half, dtype=torch.float64) * -step)
+    angles = torch.arange(1, count + 1, dtype=torch.float64)[:, None] * frequencies[None, :]
+    table = torch.cat([torch.sin(angles), torch.cos(angles)], dim=1)
+    if width % 2:
+        table = torch.cat([table, torch.zeros(count, 1, dtype=torch.float64)], dim=1)
+    return table.float()
+
+
+def _uniform_(tensor: Tensor, fan_in: int) -> Tensor:
+    """nn.Linear's default initialisation, for stacked weights."""
+    bound = 1.0 / math.sqrt(fan_in)
+    return nn.init.uniform_(tensor, -bound, bound)
+
+
+def _xavier_(tensor: Tensor, fan_in: int, fan_out: int) -> Tensor:
+    """Xavier-uniform as the original's in_proj_weight (fans of one matrix)."""
+    bound = math.sqrt(6.0 / (fan_in + fan_out))
+    return nn.init.uniform_(tensor, -bound, bound)
+
+
+class ModalityInput(nn.Module):
+    """Normalise one modality's (B, C, T) window and project it to tokens."""
+
+    def __init__(self, config: HusformerConfig, modality: Mapping[str, Any]) -> None:
+        super().__init__()
+        channels, samples = int(modality["channels"]), int(modality["samples"])
+        self.channels, self.samples = channels, samples
+        self.channel_mode = config.token_mode == "channel"
+        self.patch = config.patch_length(modality)
+        self.tokens = config.tokens(modality)
+        self.padding = self.tokens * self.patch - samples if not self.channel_mode else 0
+        self.register_buffer("input_mean", torch.zeros(channels))
+        self.register_buffer("input_std", torch.ones(channels))
+        # The original's 1x1 Conv1d without bias is this linear map.
+        self.projection = nn.Linear(config.token_features(modality), config.width, bias=False)
+
+    def forward(self, window: Tensor) -> Tensor:
+        x = (window - self.input_mean[:, None]) / self.input_std[:, None]
+        if not self.channel_mode:
+            if self.padding:
+                x = F.pad(x, (0, self.padding))
+            batch = x.shape[0]
+            # (B, C, L*p) -> (B, L, C*p): a token holds every channel of one patch.
+            x = x.reshape(batch, self.channels, self.tokens, self.patch).transpose(1, 2)
+            x = x.reshape(batch, self.tokens, self.channels * self.patch)
+        return self.projection(x)
+
+
+class CrossModalLayer(nn.Module):
+    """One pre-LayerNorm cross-modal block for ``modalities`` modalities at
+    once: each parameter has a leading modality axis and is stored (in, out),
+    so that ``bmm(x, weight)`` is every modality's linear map."""
+
+    def __init__(self, modalities: int, width: int) -> None:
+        super().__init__()
+        self.attn_norm_weight = nn.Parameter(torch.ones(modalities, width))
+        self.attn_norm_bias = nn.Parameter(torch.zeros(modalities, width))
+        self.query_weight = nn.Parameter(torch.empty(modalities, width, width))
+        self.query_bias = nn.Parameter(torch.zeros(modalities, width))
+        self.key_value_weight = nn.Parameter(torch.empty(modalities, width, 2 * width))
+        self.key_value_bias = nn.Parameter(torch.zeros(modalities, 2 * width))
+        self.out_weight = nn.Parameter(torch.empty(modalities, width, width))
+        self.out_bias = nn.Parameter(torch.zeros(modalities, width))
+        self.ffn_norm_weight = nn.Parameter(torch.ones(modalities, width))
+        self.ffn_norm_bias = nn.Parameter(torch.zeros(modalities, width))
+        self.fc1_weight = nn.Parameter(torch.empty(modalities, width, 4 * width))
+        self.fc1_bias = nn.Parameter(torch.empty(modalities, 4 * width))
+        self.fc2_weight = nn.Parameter(torch.empty(modalities, 4 * width, width))
+        self.fc2_bias = nn.Parameter(torch.empty(modalities, width))
+        # The original's in_proj is one (3W, W) matrix initialised as a whole.
+        for weight in (self.query_weight, self.key_value_weight):
+            _xavier_(weight, width, 3 * width)
+        _uniform_(self.out_weight, width)
+        _uniform_(self.fc1_weight, width)
+        _uniform_(self.fc1_bias, width)
+        _uniform_(self.fc2_weight, 4 * width)
+        _uniform_(self.fc2_bias, 4 * width)
+
+
+class CrossModalStack(nn.Module):
+    """The cross-modal encoders of ``modalities`` modalities with the same
+    token count, run together (see the module docstring)."""
+
+    def __init__(self, modalities: int, tokens: int, config: HusformerConfig) -> None:
+        super().__init__()
+        width, heads = config.width, config.heads
+        self.modalities, self.tokens, self.width, self.heads = modalities, tokens, width, heads
+        self.scale = math.sqrt(width)
+        self.attn_dropout, self.relu_dropout = config.attn_dropout, config.relu_dropout
+        self.res_dropout, self.embed_dropout = config.res_dropout, config.embed_dropout
+        # Parameters per layer (not one tensor over layers): indexing a
+        # layer out of a stacked parameter costs a full-size zero gradient
+        # per index in backward.
+        self.blocks = nn.ModuleList(CrossModalLayer(modalities, width)
+                                    for _ in range(config.layers))
+        self.final_norm_weight = nn.Parameter(torch.ones(modalities, width))
+        self.final_norm_bias = nn.Parameter(torch.zeros(modalities, width))
+        self.register_buffer("query_positions", sinusoidal_positions(tokens, width))
+
+    def forward(self, queries: Tensor, key_value_normed: Tensor) -> Tensor:
+        """queries: (M, B, L, W) projected tokens, modality axis first;
+        key_value_normed: (B, N, W), the embedded (scaled, positioned,
+        dropped-out) key/value tokens after a LayerNorm without affine.
+        Returns (M, B, L, W)."""
+        batch, tokens_kv = key_value_normed.shape[0], key_value_normed.shape[1]
+        width, heads, mods, blocks = self.width, self.heads, self.modalities, self.blocks
+        head_width, length = width // heads, self.tokens
+        # Fold every layer's key/value LayerNorm affine into its projection:
+        # (x * g + b) @ W + c == x @ (g[:, None] * W) + (b @ W + c).
+        norm_weight = torch.stack([block.attn_norm_weight for block in blocks])
+        norm_bias = torch.stack([block.attn_norm_bias for block in blocks])
+        kv_weight = torch.stack([block.key_value_weight for block in blocks])
+        kv_bias = torch.stack([block.key_value_bias for block in blocks])
+        folded_weight = norm_weight[..., :, None] * kv_weight          # (layers, M, W, 2W)
+        folded_bias = (norm_bias[..., None, :] @ kv_weight).squeeze(-2) + kv_bias
+        key_value = torch.addmm(folded_bias.reshape(-1), key_value_normed.reshape(-1, width),
+                                folded_weight.permute(2, 0, 1, 3).reshape(width, -1))
+        # (B, N, layers, M, 2, H, hw) -> (layers, 2, M*B, H, N, hw), made
+        # contiguous once so that each layer's keys and values are views;
+        # unbind, not indexing: an index's backward fills a whole zero tensor.
+        key_value = key_value.view(batch, tokens_kv, len(blocks), mods, 2, heads, head_width)
+        key_value = key_value.permute(2, 4, 3, 0, 5, 1, 6).reshape(
+            len(blocks), 2, mods * batch, heads, tokens_kv, head_width)
+        keys_values = [layer.unbind(0) for layer in key_value.unbind(0)]
+
+        # Activations are (M, B*L, W): one bmm per linear map serves every
+        # modality (a broadcast matmul would copy the weights per sample).
+        x = (queries * self.scale + self.query_positions).reshape(mods, batch * length, width)
+        x = F.dropout(x, self.embed_dropout, self.training)
+        attn_dropout = self.attn_dropout if self.training else 0.0
+        for index, block in enumerate(blocks):
+            h = F.layer_norm(x, (width,))
+            h = torch.addcmul(block.attn_norm_bias[:, None], h, block.attn_norm_weight[:, None])
+            q = torch.baddbmm(block.query_bias[:, None], h, block.query_weight)
+            q = q.view(mods * batch, length, heads, head_width).transpose(1, 2)
+            key, value = keys_values[index]
+            attended = F.scaled_dot_product_attention(q, key, value, dropout_p=attn_dropout)
+            attended = attended.transpose(1, 2).reshape(mods, batch * length, width)
+            attended = torch.baddbmm(block.out_bias[:, None], attended, block.out_weight)
+            x = x + F.dropout(attended, self.res_dropout, self.training)
+            h = F.layer_norm(x, (width,))
+            h = torch.addcmul(block.ffn_norm_bias[:, None], h, block.ffn_norm_weight[:, None])
+            h = F.relu(torch.baddbmm(block.fc1_bias[:, None], h, block.fc1_weight))
+            h = F.dropout(h, self.relu_dropout, self.training)
+            h = torch.baddbmm(block.fc2_bias[:, None], h, block.fc2_weight)
+            x = x + F.dropout(h, self.res_dropout, self.training)
+        x = F.layer_norm(x, (width,))
+        x = torch.addcmul(self.final_norm_bias[:, None], x, self.final_norm_weight[:, None])
+        return x.view(mods, batch, length, width)
+
+
+class SelfAttentionBlock(nn.Module):
+    """One pre-LayerNorm self-attention block of the final encoder."""
+
+    def __init__(self, config: HusformerConfig) -> None:
+        super().__init__()
+        width = config.width
+        self.heads = config.heads
+        self.attn_dropout, self.relu_dropout = config.attn_dropout, config.relu_dropout
+        self.res_dropout = config.res_dropout
+        self.attn_norm = nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.out = nn.Linear(width, width)
+        self.ffn_norm = nn.LayerNorm(width)
+        self.fc1 = nn.Linear(width, 4 * width)
+        self.fc2 = nn.Linear(4 * width, width)
+        nn.init.xavier_uniform_(self.qkv.weight)
+        nn.init.zeros_(self.qkv.bias)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        batch, length, width = x.shape
+        heads = self.heads
+        qkv = self.qkv(self.attn_norm(x)).view(batch, length, 3, heads, width // heads)
+        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)
+        attended = F.scaled_dot_product_attention(
+            q, k, v, dropout_p=self.attn_dropout if self.training else 0.0)
+        attended = self.out(attended.transpose(1, 2).reshape(batch, length, width))
+        x = x + F.dropout(attended, self.res_dropout, self.training)
+        h = F.relu(self.fc1(self.ffn_norm(x)))
+        h = self.fc2(F.dropout(h, self.relu_dropout, self.training))
+        return x + F.dropout(h, self.res_dropout, self.training)
+
+
+class Husformer(nn.Module):
+    """Husformer for the modalities of ``config``.
+
+    ``forward({name: (B, C, T) float tensor}) -> (B, n_classes)`` logits;
+    ``forward_features`` gives the (B, width) embedding the head classifies.
+    Inputs are raw values: the per-modality, per-channel normalisation set by
+    `set_normalisation` is applied inside, so a saved model needs nothing else.
+    """
+
+    def __init__(self, config: HusformerConfig) -> None:
+        super().__init__()
+        self.config = config
+        width = self.width = config.width
+        self.scale = math.sqrt(width)
+        self.embed_dropout, self.out_dropout = config.embed_dropout, config.out_dropout
+        self.names = config.modality_names
+        self.inputs = nn.ModuleList(ModalityInput(config, m) for m in config.modalities)
+        token_counts = [config.tokens(m) for m in config.modalities]
+        # Modalities with equal token counts share a stacked encoder; groups in
+        # order of first appearance, so the layout follows the config alone.
+        groups: dict[int, list[int]] = {}
+        for index, count in enumerate(token_counts):
+            groups.setdefault(count, []).append(index)
+        self.groups = [members for members in groups.values()]
+        self.cross = nn.ModuleList(
+            CrossModalStack(len(members), token_counts[members[0]], config)
+            for members in self.groups)
+        # Where each modality's cross-modal output sits: (group, slot in group).
+        self._slots = [next((g, members.index(i)) for g, members in enumerate(self.groups)
+                            if i in members) for i in range(len(token_counts))]
+        total = sum(token_counts)
+        self.register_buffer("key_value_positions", sinusoidal_positions(total, width))
+        self.register_buffer("fused_positions", sinusoidal_positions(total, width))
+        self.fusion = nn.ModuleList(SelfAttentionBlock(config) for _ in range(config.layers))
+        self.fusion_norm = nn.LayerNorm(width)
+        # The original pools with a Conv1d(tokens -> 1, kernel 1): a learned
+        # weighted sum over tokens plus a bias.
+        self.pool_weight = nn.Parameter(torch.empty(total))
+        self.pool_bias = nn.Parameter(torch.empty(1))
+        _uniform_(self.pool_weight, total)
+        _uniform_(self.pool_bias, total)
+        self.proj1 = nn.Linear(width, width)
+        self.proj2 = nn.Linear(width, width)
+        self.head = nn.Linear(width, config.n_classes)
+
+    # -- normalisation ----------------------------------------------------
+    def set_normalisation(self, stats: Mapping[str, tuple[Any, Any]]) -> None:
+        """Set each modality's per-channel mean and std (from a training set).
+
+        ``stats[name] = (mean[C], std[C])``; every modality must be given. A
+        std below MIN_STD (a constant channel) is replaced by 1.
+        """
+        missing = [name for name in self.names if name not in stats]
+        if missing:
+            raise InputError(f"set_normalisation: no statistics for modalities {missing}")
+        for name, module in zip(self.names, self.inputs):
+            mean, std = (np.asarray(value, dtype=np.float64).reshape(-1) for value in stats[name])
+            if mean.shape != (module.channels,) or std.shape != (module.channels,):
+                raise InputError(f"set_normalisation: modality {name!r} has {module.channels} "
+                                 f"channels, got mean {mean.shape} and std {std.shape}")
+            if not (np.isfinite(mean).all() and np.isfinite(std).all()) or (std < 0).any():
+                raise InputError(f"set_normalisation: modality {name!r} has non-finite "
+                                 "or negative statistics")
+            std = np.where(std < MIN_STD, 1.0, std)
+            module.input_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+            module.input_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+    def normalisation(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return {name: (module.input_mean.cpu().numpy().copy(), module.input_std.cpu().numpy().copy())
+                for name, module in zip(self.names, self.inputs)}
+
+    # -- forward ----------------------------------------------------------
+    def _check(self, inputs: Mapping[str, Tensor]) -> list[Tensor]:
+        windows = []
+        for name, module in zip(self.names, self.inputs):
+            window = inputs.get(name)
+            if window is None:
+                raise InputError(f"Husformer input: missing modality {name!r} "
+                                 f"(expected {self.names})")
+            if window.dim() != 3 or window.shape[1] != module.channels \
+                    or window.shape[2] != module.samples:
+                raise InputError(f"Husformer input: modality {name!r} must be (B, "
+                                 f"{module.channels}, {module.samples}), got {tuple(window.shape)}")
+            windows.append(window)
+        return windows
+
+    def forward_features_tensors(self, *windows: Tensor) -> Tensor:
+        """`forward_features` with windows as positional tensors in model order
+        (what ONNX export traces)."""
+        tokens = [module(window) for module, window in zip(self.inputs, windows)]
+        key_value = torch.cat(tokens, dim=1) * self.scale + self.key_value_positions
+        key_value = F.dropout(key_value, self.embed_dropout, self.training)
+        key_value = F.layer_norm(key_value, (self.width,))
+        outputs = []
+        for members, stack in zip(self.groups, self.cross):
+            queries = tokens[members[0]][None] if len(members) == 1 else \
+                torch.stack([tokens[i] for i in members], dim=0)
+            outputs.append(stack(queries, key_value))
+        fused = torch.cat([outputs[group][slot] for group, slot in self._slots], dim=1)
+        x = F.dropout(fused * self.scale + self.fused_positions, self.embed_dropout, self.training)
+        for block in self.fusion:
+            x = block(x)
+        x = self.fusion_norm(x)
+        pooled = torch.matmul(self.pool_weight, x) + self.pool_bias
+        hidden = F.dropout(F.relu(self.proj1(pooled)), self.out_dropout, self.training)
+        return self.proj2(hidden) + pooled
+
+    def forward_tensors(self, *windows: Tensor) -> Tensor:
+        return self.head(self.forward_features_tensors(*windows))
+
+    def forward_features(self, inputs: Mapping[str, Tensor]) -> Tensor:
+        return self.forward_features_tensors(*self._check(inputs))
+
+    def forward(self, inputs: Mapping[str, Tensor]) -> Tensor:
+        return self.head(self.forward_features_tensors(*self._check(inputs)))
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,293 @@
+"""Saved models, predictors (ONNX Runtime and torch), streaming, and the model
+zoo's machinery on a temporary registry with a tiny random model."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from awac.cli import main
+from husformer import Husformer, HusformerConfig, load_pretrained, zoo
+from husformer.export import FORMAT, load_model, save_model
+from husformer.inference import Predictor
+from mocas_tools.errors import InputError
+
+TINY = [{"name": "eeg", "channels": 2, "samples": 16, "rate_hz": 16.0},
+        {"name": "gsr", "channels": 1, "samples": 4, "rate_hz": 4.0},
+        {"name": "ear", "channels": 3, "samples": 8, "rate_hz": 8.0}]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: more threads only contend
+    yield
+    torch.set_num_threads(threads)
+
+
+def _tiny_model(seed=0):
+    torch.manual_seed(seed)
+    model = Husformer(HusformerConfig(modalities=TINY, width=8, heads=2, layers=2)).eval()
+    model.set_normalisation({m["name"]: (np.linspace(1, 2, m["channels"]),
+                                         np.linspace(0.5, 3, m["channels"])) for m in TINY})
+    return model
+
+
+def _windows(batch, seed=0):
+    rng = np.random.default_rng(seed)
+    return {m["name"]: (1 + 2 * rng.standard_normal((batch, m["channels"], m["samples"])))
+            .astype(np.float32) for m in TINY}
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fold_0")
+    save_model(folder / "model.pt", _tiny_model())
+    return folder
+
+
+@pytest.fixture(scope="module")
+def onnx_predictor(saved):
+    return load_pretrained(saved / "model.pt", backend="onnx")
+
+
+def test_saved_file_is_plain_and_round_trips(saved):
+    checkpoint = torch.load(saved / "model.pt", weights_only=True)
+    assert checkpoint["format"] == FORMAT and checkpoint["format_version"] == 1
+    assert checkpoint["config"]["modalities"][0]["rate_hz"] == 16.0
+    assert "inputs.0.input_std" in checkpoint["state_dict"]
+    loaded = load_model(saved / "model.pt")
+    original = _tiny_model()
+    windows = {k: torch.from_numpy(v) for k, v in _windows(3).items()}
+    with torch.no_grad():
+        assert torch.equal(loaded(windows), original(windows))
+    np.testing.assert_allclose(loaded.normalisation()["ear"][1], [0.5, 1.75, 3.0], rtol=1e-6)
+
+
+def test_onnx_runtime_equals_torch(saved, onnx_predictor):
+    eager = load_pretrained(saved, backend="torch")
+    assert onnx_predictor.backend == "onnx" and eager.backend == "torch"
+    windows = _windows(9, seed=1)
+    onnx_proba = onnx_predictor.predict_proba(windows)
+    torch_proba = eager.predict_proba(windows)
+    assert onnx_proba.shape == (9, 3)
+    np.testing.assert_allclose(onnx_proba, torch_proba, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(onnx_proba.sum(axis=1), 1.0, atol=1e-5)
+    # Not a constant function: different windows, different probabilities.
+    assert np.ptp(onnx_proba[:, 0]) > 1e-4
+
+
+def test_single_window_equals_its_row_in_a_batch(onnx_predictor):
+    windows = _windows(4, seed=2)
+    batch = onnx_predictor.predict_proba(windows)
+    single = onnx_predictor.predict_proba({k: v[2] for k, v in windows.items()})
+    assert single.shape == (3,)
+    np.testing.assert_allclose(single, batch[2], atol=1e-6)
+    assert onnx_predictor.predict({k: v[2] for k, v in windows.items()}) == int(batch[2].argmax())
+    expected = batch @ np.arange(3)
+    np.testing.assert_allclose(onnx_predictor.expected_level(windows), expected, atol=1e-6)
+    assert onnx_predictor.labels == ["low", "medium", "high"]
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda w: w.pop("gsr"), "missing modality 'gsr'"),
+    (lambda w: w.update(gsr=np.zeros((2, 1, 5), np.float32)), r"'gsr' must be \(1, 4\)"),
+    (lambda w: w.update(gsr=np.zeros((1, 4), np.float32)), "mix of single"),
+    (lambda w: w.update(gsr=np.zeros((3, 1, 4), np.float32)), "different batch sizes"),
+    (lambda w: w["eeg"].__setitem__((0, 0, 0), np.nan), "NaN"),
+])
+def test_bad_windows_are_refused(onnx_predictor, change, message):
+    windows = _windows(2)
+    change(windows)
+    with pytest.raises(InputError, match=message):
+        onnx_predictor.predict_proba(windows)
+
+
+def test_name_resolution_errors(tmp_path, saved):
+    (tmp_path / "apm" / "fold_3").mkdir(parents=True)
+    save_model(tmp_path / "apm" / "fold_3" / "model.pt", _tiny_model())
+    with pytest.raises(InputError, match=r"fold_3/model.pt.*pick one fold"):
+        load_pretrained(tmp_path / "apm")
+    assert load_pretrained(tmp_path / "apm" / "fold_3", backend="torch").backend == "torch"
+    with pytest.raises(InputError, match="not a model file, a fit-apm fold folder or a zoo"):
+        load_pretrained("no-such-model", zoo_root=tmp_path / "empty-zoo")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="junk.pt: not a loadable"):
+        load_model(tmp_path / "junk.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(InputError, match="not an awac-husformer"):
+        load_model(tmp_path / "other.pt")
+    checkpoint = torch.load(saved / "model.pt", weights_only=True)
+    checkpoint["config"]["width"] = 12
+    checkpoint["config"]["heads"] = 3
+    torch.save(checkpoint, tmp_path / "mismatch.pt")
+    with pytest.raises(InputError, match="weights do not fit its config"):
+        load_model(tmp_path / "mismatch.pt")
+
+
+def _signal(name, channels, times):
+    """A smooth, channel-distinct test signal: linear in time between samples
+    is exact for a ramp, so resampling can be checked exactly."""
+    offsets = {"eeg": 0.0, "gsr": 5.0, "ear": -3.0}[name]
+    return offsets + np.arange(1, channels + 1)[None, :] * 0.5 * times[:, None]
+
+
+def test_stream_at_model_rates_predicts_every_10ms_on_the_latest_window(onnx_predictor):
+    stream = onnx_predictor.stream()
+    rng = np.random.default_rng(3)
+    signals = {m["name"]: rng.standard_normal((int(3 * m["rate_hz"]), m["channels"]))
+               for m in TINY}
+    emitted = []
+    for step in range(300):  # 3 s of stream in 10 ms chunks
+        start, end = step / 100, (step + 1) / 100
+        for m in TINY:
+            rate = m["rate_hz"]
+            first, last = int(np.ceil(start * rate - 1e-9)), int(np.ceil(end * rate - 1e-9))
+            if last > first:
+                stream.push(m["name"], signals[m["name"]][first:last], np.arange(first, last) / rate)
+        emitted += stream.poll()
+    times = np.array([t for t, _ in emitted])
+    # Ticks are multiples of 10 ms; the first is the first at which every ring
+    # holds a full window (the last one fills at 15/16 s).
+    full_at = max((m["samples"] - 1) / m["rate_hz"] for m in TINY)
+    assert times[0] == pytest.approx(np.ceil(full_at * 100) / 100)
+    np.testing.assert_allclose(np.diff(times), 0.01, atol=1e-9)
+    assert stream.skipped_ticks == 0
+    # The prediction at t = 2.5 s is the model's on the windows ending there.
+    tick = int(np.argmin(np.abs(times - 2.5)))
+    window = {}
+    for m in TINY:
+        last = int(np.floor(2.5 * m["rate_hz"] + 1e-9))
+        window[m["name"]] = signals[m["name"]][last - m["samples"] + 1:last + 1].T
+    np.testing.assert_allclose(emitted[tick][1], onnx_predictor.predict_proba(window), atol=1e-5)
+
+
+def test_stream_resamples_native_rates_and_skips_stale_ticks(onnx_predictor):
+    native = {"eeg": 32.0, "gsr": 4.0, "ear": 24.0}
+    stream = onnx_predictor.stream(native_rates=native, backlog_s=0.5, stale_after_s=0.2)
+    for m in TINY:  # 2 s at once, without timestamps: consecutive at native rates from 0
+        count = int(2 * native[m["name"]])
+        stream.push(m["name"], _signal(m["name"], m["channels"], np.arange(count) / native[m["name"]]))
+    emitted = stream.poll()
+    # Only ticks within backlog_s of the newest sample are still in the rings.
+    assert emitted and stream.skipped_ticks > 0
+    assert emitted[-1][0] == pytest.approx(1.96)
+    ring = stream.rings["eeg"]
+    last = ring.window_index(1.96, stream.stale_after_s)
+    grid = (last - np.arange(ring.samples)[::-1]) / ring.rate
+    np.testing.assert_allclose(ring.window(last), _signal("eeg", 2, grid).T, atol=1e-5)
+    # One modality stops: once its newest sample is stale, ticks are skipped.
+    skipped = stream.skipped_ticks
+    for name in ("eeg", "ear"):
+        times = 2 + np.arange(int(native[name])) / native[name]
+        stream.push(name, _signal(name, stream.rings[name].channels, times), times)
+    assert len(stream.poll()) < 100 and stream.skipped_ticks > skipped
+
+
+def test_stream_bad_pushes(onnx_predictor):
+    stream = onnx_predictor.stream()
+    with pytest.raises(InputError, match="unknown modality 'ecg'"):
+        stream.push("ecg", np.zeros(3))
+    with pytest.raises(InputError, match=r"takes \(n, 2\)"):
+        stream.push("eeg", np.zeros((3, 5)))
+    stream.push("eeg", np.zeros((3, 2)), [0.0, 0.1, 0.2])
+    with pytest.raises(InputError, match="timestamps must increase"):
+        stream.push("eeg", np.zeros((1, 2)), [0.2])
+    with pytest.raises(InputError, match="unknown modalities"):
+        onnx_predictor.stream(native_rates={"ecg": 100.0})
+
+
+def test_stream_needs_rates_in_the_config():
+    config = HusformerConfig(modalities=[{k: v for k, v in m.items() if k != "rate_hz"}
+                                         for m in TINY], width=8, heads=2, layers=1)
+    with pytest.raises(InputError, match="no rate_hz"):
+        Predictor(Husformer(config), backend="torch").stream()
+
+
+# -- the zoo machinery, on a temporary registry -----------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_zoo(tmp_path_factory):
+    root = tmp_path_factory.mktemp("zoo")
+    entry = zoo.add_model("tiny-random", _tiny_model(seed=7), root=root,
+                          trained_on={"dataset": "none (random weights)", "windows": 0},
+                          metrics={"macro_f1": 0.0}, licence="MIT (test fixture)",
+                          description="randomly initialised, for tests")
+    return root, entry
+
+
+def test_zoo_model_loads_by_name_and_reproduces_its_golden_output(tiny_zoo, monkeypatch):
+    root, entry = tiny_zoo
+    assert set(entry["files"]) == {"model", "onnx", "golden"}
+    assert zoo.check_golden("tiny-random", root=root, backend="onnx") < 1e-5
+    assert zoo.check_golden("tiny-random", root=root, backend="torch") < 1e-5
+    monkeypatch.setenv(zoo.ZOO_ENV, str(root))
+    predictor = load_pretrained("tiny-random")
+    window, expected = zoo.load_golden(root / "tiny-random" / "golden.npz")
+    np.testing.assert_allclose(predictor.predict_proba(window), expected, atol=1e-4)
+    # The golden output is this model's: another model's output differs.
+    other = Predictor(_tiny_model(seed=8), backend="torch").predict_proba(window)
+    assert np.abs(other - expected).max() > 1e-3
+
+
+def test_zoo_refuses_a_tampered_file_and_unknown_names(tiny_zoo, tmp_path):
+    root, _ = tiny_zoo
+    copy = tmp_path / "zoo"
+    shutil.copytree(root, copy)
+    model_file = copy / "tiny-random" / "model.pt"
+    data = bytearray(model_file.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    model_file.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="does not match its sha256"):
+        load_pretrained("tiny-random", zoo_root=copy)
+    with pytest.raises(InputError, match=r"unknown zoo model 'nope' \(known: tiny-random\)"):
+        zoo.get_entry("nope", root=root)
+    with pytest.raises(InputError, match="already exists"):
+        zoo.add_model("tiny-random", _tiny_model(), root=copy, trained_on={}, metrics={},
+                      licence="MIT")
+
+
+def test_zoo_registry_is_generic(tmp_path):
+    policy = tmp_path / "policy.zip"
+    policy.write_bytes(b"stand-in for a policy file")
+    entry = zoo.add_files("ppo-tiny", "allocator", {"policy": policy}, root=tmp_path / "zoo",
+                          trained_on={"hpm": "x"}, metrics={"mean_reward": 1.5}, licence="MIT")
+    assert zoo.fetch("ppo-tiny", root=tmp_path / "zoo")["policy"].read_bytes() == policy.read_bytes()
+    assert entry["files"]["policy"]["size"] == policy.stat().st_size
+    assert zoo.model_names(kind="apm", root=tmp_path / "zoo") == []
+    with pytest.raises(InputError, match="is a allocator model, not apm"):
+        zoo.fetch("ppo-tiny", kind="apm", root=tmp_path / "zoo")
+    with pytest.raises(InputError, match="zoo model name 'Bad Name'"):
+        zoo.add_files("Bad Name", "apm", {"policy": policy}, root=tmp_path / "zoo",
+                      trained_on={}, metrics={}, licence="MIT")
+
+
+def test_zoo_cli_lists_shows_and_checks(tiny_zoo, capsys):
+    root, _ = tiny_zoo
+    assert main(["zoo", "list", "--zoo", str(root)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and lines[0].split()[0] == "tiny-random" and "apm" in lines[0]
+    assert main(["zoo", "show", "tiny-random", "--zoo", str(root)]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["files"]["model"]["sha256"] == zoo.get_entry("tiny-random", root)["files"]["model"]["sha256"]
+    assert main(["zoo", "check", "tiny-random", "--zoo", str(root)]) == 0
+    assert "golden output reproduced" in capsys.readouterr().out
+    assert main(["zoo", "show", "nope", "--zoo", str(root)]) == 2
+    assert "unknown zoo model 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", zoo.model_names(kind="apm"))
+def test_shipped_models_reproduce_their_golden_output(name):
+    assert zoo.check_golden(name) <= zoo.GOLDEN_TOLERANCE
+
+
+def test_shipped_registry_lists_only_verifiable_files():
+    registry = zoo.load_registry()
+    assert registry["registry_version"] == zoo.REGISTRY_VERSION
+    for entry in registry["models"]:
+        assert entry["kind"] in zoo.KINDS and entry["licence"] and entry["trained_on"]
+        zoo.fetch(entry["name"])  # raises on a missing or modified file
+    assert os.path.isfile(zoo.zoo_root() / zoo.REGISTRY_FILE)

@@ -1,0 +1,107 @@
+"""The model zoo is inside the wheel: build the wheel, install it into a fresh
+venv, and from another folder, offline, load a zoo model by name and predict.
+
+The build runs on a copy of the source tree (so the working tree gets no
+build/ folder). A tiny random model is added to the copy's zoo, so that the
+machinery is proven even before a trained model ships; every model the real
+registry ships is checked too. The fresh venv gets the dependencies from
+this venv's site-packages through a .pth file (nothing is downloaded), and the
+test asserts that awac is imported from the new venv, not from the editable
+install here.
+"""
+
+import json
+import shutil
+import subprocess
+import sys
+import sysconfig
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from husformer import Husformer, HusformerConfig, zoo
+
+REPO = Path(__file__).resolve().parents[1]
+SOURCES = ["pyproject.toml", "README.md", "awac", "mocas_tools", "husformer", "hpm_fit",
+           "allocator", "checkpoints/zoo"]
+TEST_MODEL = "wheel-test-random"
+
+
+def _copy_sources(target: Path) -> None:
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.incomplete")
+    for name in SOURCES:
+        source = REPO / name
+        if source.is_dir():
+            shutil.copytree(source, target / name, ignore=ignore)
+        elif source.is_file():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target / name)
+
+
+def _run(command, cwd, timeout=600):
+    result = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                            env={"PATH": "/usr/bin:/bin", "PIP_NO_INDEX": "1",
+                                 "PIP_DISABLE_PIP_VERSION_CHECK": "1", "HOME": str(cwd)})
+    assert result.returncode == 0, f"{command} failed:\n{result.stdout}\n{result.stderr}"
+    return result.stdout
+
+
+@pytest.mark.slow
+def test_wheel_ships_the_zoo_and_loads_a_model_by_name_offline(tmp_path):
+    source = tmp_path / "src"
+    _copy_sources(source)
+    zoo_folder = source / "checkpoints" / "zoo" / "awac_zoo"
+    torch.manual_seed(11)
+    model = Husformer(HusformerConfig(
+        modalities=[{"name": "eeg", "channels": 2, "samples": 16, "rate_hz": 16.0},
+                    {"name": "gsr", "channels": 1, "samples": 4, "rate_hz": 4.0}],
+        width=8, heads=2, layers=1))
+    zoo.add_model(TEST_MODEL, model, root=zoo_folder, trained_on={"dataset": "none"},
+                  metrics={}, licence="MIT (test fixture)")
+    shipped = zoo.model_names(kind="apm")
+
+    dist = tmp_path / "dist"
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+          "--no-index", "-w", str(dist), str(source)], cwd=tmp_path)
+    wheel = next(dist.glob("awac-*.whl"))
+
+    venv = tmp_path / "venv"
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=tmp_path)
+    python = venv / "bin" / "python"
+    site = Path(_run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                     cwd=tmp_path).strip())
+    # Dependencies from this venv, offline. A path line in a .pth file does
+    # not run that folder's own .pth files, so the editable awac here stays out.
+    (site / "zz_awac_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    _run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps",
+          "--no-index", str(wheel)], cwd=tmp_path)
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    script = textwrap.dedent(f"""
+        import json, sys
+        import numpy as np
+        import husformer, awac_zoo
+        from husformer import load_pretrained, zoo
+        names = {json.dumps([TEST_MODEL, *shipped])}
+        out = {{"husformer": husformer.__file__, "zoo": awac_zoo.__file__,
+               "names": zoo.model_names(), "errors": {{}}}}
+        for name in names:
+            predictor = load_pretrained(name)
+            window, expected = zoo.load_golden(zoo.fetch(name)["golden"])
+            proba = predictor.predict_proba({{k: v[0] for k, v in window.items()}})
+            out["errors"][name] = float(np.abs(proba - expected[0]).max())
+            out["backend"] = predictor.backend
+        print(json.dumps(out))
+    """)
+    report = json.loads(_run([str(python), "-c", script], cwd=elsewhere).strip().splitlines()[-1])
+    assert report["husformer"].startswith(str(venv)), report["husformer"]
+    assert report["zoo"].startswith(str(venv)), report["zoo"]
+    assert TEST_MODEL in report["names"] and set(shipped) <= set(report["names"])
+    assert report["backend"] == "onnx"
+    for name, error in report["errors"].items():
+        assert error <= zoo.GOLDEN_TOLERANCE, (name, error)
+    assert np.isfinite(list(report["errors"].values())).all()
