@@ -1,0 +1,318 @@
+"""awac fit-apm: folds, data module, baselines, cross-validation and the CLI.
+
+The fixture is a tiny prepare artifact made here with a fixed seed: a few fake
+participants, each trial at one workload level, and a class-dependent signal
+(EEG alpha amplitude, EDA level, heart rate) under participant offsets and noise.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mocas_tools import artifacts
+from mocas_tools.windows import LABELS, ModalityShape, read_windows, write_windows
+
+MODALITIES = {"eeg": ModalityShape(5, 32, 32.0, ["AF3", "T7", "Pz", "T8", "AF4"]),
+              "gsr": ModalityShape(1, 4, 4.0, ["gsr"]),
+              "hr": ModalityShape(1, 1, 1.0, ["hr"])}
+
+
+def make_windows(participants: int = 6, trials: int = 3, windows_per_trial: int = 12,
+                 seed: int = 0) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    rows = []
+    for p in range(participants):
+        for trial in range(1, trials + 1):
+            level = (trial - 1 + p) % 3
+            for window in range(windows_per_trial):
+                rows.append({"participant": f"P{p + 1:02d}", "trial": trial, "window": window,
+                             "t_start_ns": window * 10**9, "cameras": level + 2,
+                             "robot_speed": 200, "label": level,
+                             "isa": float(level - 1), "score": 10.0})
+    meta = pd.DataFrame(rows)
+    n = len(meta)
+    level = meta["label"].to_numpy()
+    person = meta["participant"].str[1:].astype(int).to_numpy()
+    offset = rng.normal(size=participants + 1)[person]
+    t = np.arange(32) / 32.0
+    alpha = (2.0 - 0.8 * level)[:, None, None] * np.sin(2 * np.pi * 10 * t + rng.uniform(0, 6, (n, 5, 1)))
+    arrays = {
+        "eeg": (4000 + 50 * offset[:, None, None] + alpha + rng.normal(0, 1.0, (n, 5, 32))),
+        "gsr": (2.0 + 0.5 * level + 0.3 * offset)[:, None, None] + rng.normal(0, 0.3, (n, 1, 4)),
+        "hr": (70 + 5 * level + 3 * offset)[:, None, None] + rng.normal(0, 3, (n, 1, 1)),
+    }
+    return meta, {name: array.astype(np.float32) for name, array in arrays.items()}
+
+
+def make_dataset(root, seed: int = 0, **sizes):
+    meta, arrays = make_windows(seed=seed, **sizes)
+    art = artifacts.plan(root / "datasets", "test", "prepare", 1, {"seed": seed, **sizes})
+
+    def fill(writer):
+        write_windows(writer.folder, meta, arrays, MODALITIES)
+        writer.info.update({"modalities": {n: s.to_json() for n, s in MODALITIES.items()},
+                            "labels": list(LABELS), "windows_kept": len(meta)})
+
+    return artifacts.build(art, fill)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("fit-apm"))
+
+
+# --- folds -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_folds", [3, 5])
+def test_participant_folds_never_share_a_participant(dataset, n_folds):
+    from husformer.folds import make_folds
+
+    meta = read_windows(dataset, modalities=[]).meta
+    folds = make_folds(meta, n_folds, "participant", seed=3)
+    tested = np.concatenate([fold.test for fold in folds])
+    assert sorted(tested.tolist()) == list(range(len(meta)))  # every window tested once
+    for fold in folds:
+        sides = fold.participants(meta)
+        assert not set(sides["train"]) & set(sides["val"])
+        assert not set(sides["train"]) & set(sides["test"])
+        assert not set(sides["val"]) & set(sides["test"])
+        assert len(fold.train) + len(fold.val) + len(fold.test) == len(meta)
+
+
+def test_folds_are_seeded(dataset):
+    from husformer.folds import make_folds
+
+    meta = read_windows(dataset, modalities=[]).meta
+    first, again, other = (make_folds(meta, 3, "participant", seed) for seed in (1, 1, 2))
+    assert all(np.array_equal(a.test, b.test) and np.array_equal(a.val, b.val)
+               for a, b in zip(first, again))
+    assert any(not np.array_equal(a.test, b.test) for a, b in zip(first, other))
+
+
+def test_window_split_mixes_participants_and_covers_every_window(dataset):
+    from husformer.folds import make_folds
+
+    meta = read_windows(dataset, modalities=[]).meta
+    folds = make_folds(meta, 3, "window", seed=0)
+    assert sorted(np.concatenate([f.test for f in folds]).tolist()) == list(range(len(meta)))
+    sides = folds[0].participants(meta)
+    assert set(sides["train"]) & set(sides["test"])  # the published protocol's leak
+
+
+def test_too_few_participants_is_an_input_error(dataset):
+    from husformer.folds import make_folds
+    from mocas_tools.errors import InputError
+
+    meta = read_windows(dataset, modalities=[]).meta
+    with pytest.raises(InputError, match="participants"):
+        make_folds(meta, 6, "participant", seed=0)
+
+
+# --- data module, loss, baselines --------------------------------------------------------
+
+
+def test_normalisation_comes_from_the_training_part_only(dataset):
+    from husformer.datamodule import WindowDataModule
+    from husformer.folds import make_folds
+
+    windows = read_windows(dataset)
+    fold = make_folds(windows.meta, 3, "participant", seed=0)[0]
+    # Shift the held-out windows far away: the statistics must not move.
+    shifted = windows.subset(np.arange(len(windows)))
+    for part in (fold.val, fold.test):
+        shifted.arrays["gsr"][part] += 1000.0
+    data = WindowDataModule(shifted, fold.train, fold.val, fold.test, batch_size=8)
+    data.setup("fit")
+    mean, std = data.normalisation["gsr"]
+    train = windows.arrays["gsr"][fold.train].astype(np.float64)
+    np.testing.assert_allclose(mean, [train.mean()], rtol=1e-5)
+    np.testing.assert_allclose(std, [train.std()], rtol=1e-5)
+    eeg_mean, _ = data.normalisation["eeg"]
+    np.testing.assert_allclose(eeg_mean, windows.arrays["eeg"][fold.train].mean(axis=(0, 2)),
+                               rtol=1e-5)
+    # Loaders: train shuffled reproducibly, val in order, every batch a dict per modality.
+    first = [labels.tolist() for _, labels in data.train_dataloader()]
+    again = [labels.tolist() for _, labels in data.train_dataloader()]
+    assert first == again
+    inputs, labels = next(iter(data.val_dataloader()))
+    assert set(inputs) == set(MODALITIES) and inputs["eeg"].shape[1:] == (5, 32)
+    assert labels.tolist() == windows.meta["label"].to_numpy()[fold.val][:len(labels)].tolist()
+
+
+def test_focal_loss_reduces_to_cross_entropy_and_down_weights_easy_windows():
+    import torch
+    import torch.nn.functional as F
+
+    from husformer.lightning_module import focal_loss
+
+    generator = torch.Generator().manual_seed(0)
+    logits = torch.randn(32, 3, generator=generator) * 3
+    target = torch.randint(0, 3, (32,), generator=generator)
+    torch.testing.assert_close(focal_loss(logits, target, None, 0.0), F.cross_entropy(logits, target))
+    assert focal_loss(logits, target, None, 3.0) < F.cross_entropy(logits, target)
+    alpha = torch.tensor([0.2, 0.3, 0.5])
+    weighted = F.cross_entropy(logits, target, reduction="none") * alpha[target]
+    torch.testing.assert_close(focal_loss(logits, target, alpha, 0.0), weighted.mean())
+
+
+def test_module_hyperparameters_are_plain_and_rebuild_the_network():
+    from husformer.lightning_module import HusformerModule
+    from husformer.model import HusformerConfig
+
+    config = HusformerConfig.from_manifest({n: s.to_json() for n, s in MODALITIES.items()},
+                                           width=10, layers=1).to_dict()
+    module = HusformerModule(config, loss="focal", focal_alpha=[0.2, 0.3, 0.5])
+    assert json.loads(json.dumps(dict(module.hparams)))["config"] == config
+    rebuilt = HusformerModule(**dict(module.hparams))
+    assert rebuilt.net.config.to_dict() == config
+
+
+def test_baseline_features_and_predictions():
+    from husformer import baselines
+
+    rate, t = 64.0, np.arange(64) / 64.0
+    alpha_wave = np.sin(2 * np.pi * 10 * t)[None, None, :].repeat(2, axis=0)
+    powers, bands = baselines.eeg_band_powers(alpha_wave, rate)
+    assert bands == ["theta", "alpha", "beta", "gamma"]
+    assert np.argmax(powers[0]) == bands.index("alpha")
+
+    meta, arrays = make_windows(participants=4, trials=3, windows_per_trial=6, seed=1)
+    features, names = baselines.window_features(arrays, MODALITIES)
+    assert features.shape == (len(meta), len(names))
+    assert "eeg.Pz.alpha_logpower" in names and "gsr.gsr.mean" in names
+    labels = meta["label"].to_numpy()
+    train = meta["participant"].isin(["P01", "P02", "P03"]).to_numpy()
+    predictions = baselines.fit_predict(features[train], labels[train], features[~train])
+    majority = np.bincount(labels[train]).argmax()
+    assert (predictions["majority"] == majority).all()
+    # The fixture's EDA level and alpha power follow the level: the regression must find it.
+    assert (predictions["logistic_regression"] == labels[~train]).mean() > 0.8
+
+
+# --- the command, end to end ---------------------------------------------------------------
+
+# One process: spawning fold workers costs more than these tiny folds.
+FAST = ["--folds", "3", "--max-epochs", "2", "--batch-size", "16", "--width", "10",
+        "--layers", "1", "--jobs", "1"]
+
+
+def fit_apm(root, dataset, *options, capsys=None, quiet=True):
+    from awac.cli import main
+
+    code = main(["fit-apm", str(dataset), "--root", str(root), *FAST, *options,
+                 *(["--quiet"] if quiet else [])])
+    captured = capsys.readouterr() if capsys else None
+    return code, captured
+
+
+@pytest.fixture(scope="module")
+def full_run(dataset, tmp_path_factory):
+    from awac.cli import main
+
+    root = tmp_path_factory.mktemp("full")
+    assert main(["fit-apm", str(dataset), "--root", str(root), *FAST, "--quiet"]) == 0
+    (path,) = (root / "checkpoints" / "apm").glob("apm-*")
+    return path
+
+
+@pytest.mark.slow
+def test_metrics_and_artifact(full_run, dataset):
+    manifest = artifacts.verify(full_run, "fit-apm")
+    assert manifest["inputs"]["dataset"] == artifacts.verify(dataset)["fingerprint"]
+    metrics = json.loads((full_run / "metrics.json").read_text())
+    for model in ("husformer", "majority", "logistic_regression"):
+        for name in ("accuracy", "macro_f1"):
+            assert set(metrics[model][name]) == {"mean", "sd", "per_fold"}
+            assert len(metrics[model][name]["per_fold"]) == 3
+        matrix = np.array(metrics[model]["confusion_matrix"])
+        assert matrix.shape == (3, 3) and matrix.sum() == metrics["windows"]
+    assert metrics["confusion_matrix"] == metrics["husformer"]["confusion_matrix"]
+    assert metrics["macro_f1"]["mean"] == metrics["husformer"]["macro_f1"]["mean"]
+    # Rows are the truth: each row sums to that level's window count.
+    labels = read_windows(dataset, modalities=[]).meta["label"].to_numpy()
+    assert np.array(metrics["confusion_matrix"]).sum(axis=1).tolist() == \
+        np.bincount(labels, minlength=3).tolist()
+    assert metrics["majority"]["macro_f1"]["mean"] < 0.3
+    for k in range(3):
+        fold = full_run / f"fold_{k}"
+        assert (fold / "model.pt").is_file() and (fold / "logs" / "metrics.csv").is_file()
+    assert (full_run / "curves.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_every_window_once_from_the_fold_that_did_not_train_on_it(full_run, dataset):
+    from husformer.export import load_model
+
+    oof = pd.read_parquet(full_run / "oof.parquet")
+    assert list(oof.columns) == ["participant", "trial", "window", "label", "fold", "prob_low",
+                                 "prob_medium", "prob_high", "pred", "expected_cwl"]
+    meta = read_windows(dataset, modalities=[]).meta
+    keys = ["participant", "trial", "window"]
+    assert not oof.duplicated(keys).any() and len(oof) == len(meta)
+    assert oof[keys].merge(meta[keys], how="inner").shape[0] == len(meta)
+    sides = json.loads((full_run / "metrics.json").read_text())["fold_participants"]
+    for row in oof.itertuples():
+        assert row.participant in sides[row.fold]["test"]
+        assert row.participant not in sides[row.fold]["train"] + sides[row.fold]["val"]
+    probabilities = oof[["prob_low", "prob_medium", "prob_high"]].to_numpy()
+    np.testing.assert_allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(oof["expected_cwl"], probabilities @ [0, 1, 2], atol=1e-5)
+    assert (oof["pred"].to_numpy() == probabilities.argmax(axis=1)).all()
+    # The fold's saved model gives those very predictions.
+    import torch
+
+    windows = read_windows(dataset)
+    model = load_model(full_run / "fold_1" / "model.pt").eval()
+    rows = oof.index[oof["fold"] == 1].to_numpy()
+    positions = meta.reset_index().merge(oof.loc[rows, keys], on=keys)["index"].to_numpy()
+    with torch.no_grad():
+        logits = model({n: torch.from_numpy(a[positions]) for n, a in windows.arrays.items()})
+    np.testing.assert_allclose(torch.softmax(logits, -1).numpy(), probabilities[rows], atol=1e-5)
+
+
+@pytest.mark.slow
+def test_folds_as_separate_jobs_then_merge_equal_the_whole_run(full_run, dataset, tmp_path, capsys):
+    root = tmp_path / "jobs"
+    code, out = fit_apm(root, dataset, "--merge", capsys=capsys)
+    assert code == 2 and "0, 1, 2 are not trained" in out.err
+    code, out = fit_apm(root, dataset, "--fold", "1", capsys=capsys, quiet=False)
+    # Progress and Lightning's messages go to stderr; stdout is the artifact path alone.
+    assert code == 0 and len(out.out.strip().splitlines()) == 1 and "fold1" in out.out
+    code, out = fit_apm(root, dataset, "--fold", "0", "2", "--jobs", "2",
+                        capsys=capsys)
+    assert code == 0 and "fold2" in out.out.strip().splitlines()[-1]
+    assert not list((root / "checkpoints" / "apm").glob("apm-*"))  # nothing merged yet
+    code, out = fit_apm(root, dataset, "--merge", capsys=capsys)
+    assert code == 0
+    merged = Path(out.out.strip().splitlines()[-1])
+    assert merged.name == full_run.name  # same settings, same fingerprint
+    # The same seed gives the same folds and the same fold metrics, job by job.
+    assert json.loads((merged / "metrics.json").read_text()) == \
+        json.loads((full_run / "metrics.json").read_text())
+    pd.testing.assert_frame_equal(pd.read_parquet(merged / "oof.parquet"),
+                                  pd.read_parquet(full_run / "oof.parquet"))
+    for k in range(3):
+        assert (merged / f"fold_{k}" / "model.pt").read_bytes() == \
+            (full_run / f"fold_{k}" / "model.pt").read_bytes()
+    # A re-run with the same settings reuses the artifact.
+    code, out = fit_apm(root, dataset, capsys=capsys)
+    assert code == 0 and out.out.strip().splitlines()[-1] == str(merged)
+
+
+def test_bad_input_is_one_line_and_leaves_no_artifact(dataset, tmp_path, capsys):
+    from awac.cli import main
+
+    root = tmp_path / "bad"
+    assert main(["fit-apm", str(tmp_path / "nowhere"), "--root", str(root)]) == 2
+    assert "no such artifact folder" in capsys.readouterr().err
+    code, out = fit_apm(root, dataset, "--fold", "3", capsys=capsys)
+    assert code == 2 and "--fold 3: folds are 0..2" in out.err
+    code, out = fit_apm(root, dataset, "--folds", "9", capsys=capsys)
+    assert code == 2 and "participants" in out.err and len(out.err.strip().splitlines()) == 1
+    assert not (root / "checkpoints").exists() or not any((root / "checkpoints").rglob("manifest.json"))
