@@ -1,0 +1,60 @@
+"""`awac evaluate`: a trained allocator against every baseline on random states."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from awac.cli import add_command
+
+DESCRIPTION = """\
+Evaluate a trained allocator (a train-allocator artifact folder): for --states
+random initial states, PPO, random feasible, fixed equal split, greedy
+one-camera moves and the exact oracle each pick the next allocation, and the
+predicted P_team is recorded. Writes ROOT/reports/evaluate-<fingerprint>/eval.json:
+mean and sd per method, ratios to the oracle, the repeated-measures ANOVA
+across methods and Bonferroni-corrected paired t-tests (pingouin)."""
+
+STAGE = "evaluate"
+STAGE_VERSION = 1
+
+
+def register(subparsers, common: argparse.ArgumentParser) -> None:
+    parser = add_command(subparsers, common, "evaluate", help="evaluate a trained allocator against the baselines",
+                         run=run, description=DESCRIPTION)
+    parser.add_argument("--allocator", type=Path, required=True, help="a train-allocator artifact folder")
+    parser.add_argument("--states", type=int, default=10_000, help="random initial states")
+    parser.add_argument("--hpm", type=Path, default=None,
+                        help="score against this HPM instead of the one the allocator was trained on")
+
+
+def run(args: argparse.Namespace) -> Path:
+    import hashlib
+    import json
+
+    from allocator.evaluate import evaluate_methods
+    from allocator.policy import POLICY_WEIGHTS, load_policy
+    from allocator.team import load_team_model
+    from allocator.train import EVAL_FILE, HPM_COPY
+    from mocas_tools.artifacts import build, plan
+    from mocas_tools.errors import InputError
+
+    if args.states < 2:
+        raise InputError(f"--states {args.states}: need at least 2 states for the statistics")
+    policy = load_policy(args.allocator)
+    manifest_path = args.allocator / "manifest.json"
+    allocator_fingerprint = (json.loads(manifest_path.read_text())["fingerprint"] if manifest_path.is_file()
+                             else hashlib.sha256((args.allocator / POLICY_WEIGHTS).read_bytes()).hexdigest()[:12])
+    hpm_path = args.hpm if args.hpm is not None else args.allocator / HPM_COPY
+    team = load_team_model(hpm_path)
+    artifact = plan(Path(args.root) / "reports", "evaluate", STAGE, STAGE_VERSION,
+                    {"states": args.states, "seed": args.seed},
+                    {"allocator": allocator_fingerprint, "hpm": team.hpm_fingerprint})
+
+    def fill(writer) -> None:
+        document = evaluate_methods(team, policy.bounds, policy.allocate, args.states, seed=args.seed)
+        (writer.folder / EVAL_FILE).write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+        writer.info.update({"ppo_ratio_to_oracle": document["ppo_ratio_to_oracle"],
+                            "ppo_beats_random": document["ppo_beats_random"]})
+
+    return build(artifact, fill, force=args.force)
