@@ -141,6 +141,7 @@ def build_model(team: TeamModel, config: TrainConfig):
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     # The env steps in microseconds; subprocesses would cost more in IPC than
@@ -148,7 +149,7 @@ def build_model(team: TeamModel, config: TrainConfig):
     vec_env = make_vec_env(WorkloadAllocationEnv, n_envs=config.n_envs, seed=config.seed,
                            vec_env_cls=DummyVecEnv, env_kwargs={"hpm": team, **config.env_kwargs()})
     activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[config.activation]
-    return PPO(
+    model = PPO(
         "MlpPolicy", vec_env, seed=config.seed, device="cpu", verbose=0,
         learning_rate=_linear_schedule(config.learning_rate, config.learning_rate_final),
         n_steps=config.n_steps, batch_size=config.batch_size, n_epochs=config.n_epochs,
@@ -156,6 +157,10 @@ def build_model(team: TeamModel, config: TrainConfig):
         clip_range=config.clip_range,
         policy_kwargs={"net_arch": {"pi": list(config.hidden_sizes), "vf": list(config.hidden_sizes)},
                        "activation_fn": activation})
+    # Without a logger of its own, SB3 creates an empty /tmp/SB3-<date> folder on
+    # every learn(); the training curve is kept by our callback instead.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def train(team: TeamModel, config: TrainConfig, show_progress: bool = True,
