@@ -211,6 +211,25 @@ def plan(parent: Path | str, name: str, stage: str, stage_version: int,
     return draft
 
 
+def refuse_foreign_folder(path: Path | str, stage: str) -> None:
+    """Writing an artifact at a user-chosen path (``--out``) replaces what is
+    there: allow that only for an earlier artifact of the same stage, never for
+    a user's folder that happens to have that name."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ArtifactError(f"--out {folder}: exists and is not a folder")
+    if not folder.is_dir() or not any(folder.iterdir()):
+        return
+    try:
+        found = json.loads((folder / MANIFEST).read_text()).get("stage")
+    except (OSError, ValueError, AttributeError):
+        found = None
+    if found != stage:
+        what = "a non-empty folder that is not" if found is None else f"a '{found}' artifact, not"
+        raise ArtifactError(f"--out {folder}: {what} a {stage} artifact; refusing to replace it "
+                            "(choose another folder)")
+
+
 def build(artifact: Artifact, fill: Callable[[ArtifactWriter], None], force: bool = False) -> Path:
     """Skip when the artifact is present and verifies; otherwise (or with
     ``force``) run ``fill`` into a staging folder and publish it."""

@@ -443,7 +443,7 @@ def test_simulated_tiny_cohort_mcap_and_db3_give_identical_windows(tmp_path):
     cohorts = {}
     for fmt in ("mcap", "db3"):
         folder = make_tiny_cohort(tmp_path / f"cohort_{fmt}", bag_format=fmt)
-        assert any((folder / "recordings").glob(f"*/*.db3" if fmt == "db3" else "*.mcap"))
+        assert any((folder / "recordings").glob("*/*.db3" if fmt == "db3" else "*.mcap"))
         cohorts[fmt] = read_windows(prepare(folder, load_spec("mocas"), PrepareOptions(),
                                             tmp_path / f"root_{fmt}", workers=2))
     mcap, db3 = cohorts["mcap"], cohorts["db3"]

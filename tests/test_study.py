@@ -13,7 +13,7 @@ from awac.cli import main
 from awac.study.controllers import OracleController, load_team, truth_hpm
 from awac.study.operators import ISA_MODES, Operators, StudyParams, draw_operators
 from awac.study.power import POWER_TESTS, power_analysis
-from awac.study.run import TABLE_TASKS, simulate_study, study_entries
+from awac.study.run import simulate_study, study_entries
 from awac.study.tasks import TASK_NAMES, TASKS, bounds_of, consensus_split, run_task, stream
 from mocas_tools.errors import InputError
 from mocas_tools.synthetic.model import make_participants, truth_summary

@@ -41,21 +41,11 @@ def run(args: argparse.Namespace) -> Path:
     from awac.reproduce.build import write_reproduction
     from awac.reproduce.inputs import load_hpm_sources, load_transitions
     from awac.reproduce.paper_data import data_digest
-    from mocas_tools.artifacts import MANIFEST, Artifact, build
-    from mocas_tools.errors import InputError
+    from mocas_tools.artifacts import Artifact, build, refuse_foreign_folder
     from mocas_tools.progress import status
 
     out = Path(args.out) if args.out is not None else Path(args.root) / "reports" / "reproduce"
-    # The folder is replaced as a whole: never do that to one that is not ours.
-    if out.exists():
-        if not out.is_dir():
-            raise InputError(f"--out {out}: exists and is not a folder")
-        manifest = out / MANIFEST
-        if any(out.iterdir()) and not manifest.is_file():
-            raise InputError(f"--out {out}: a non-empty folder that is not a reproduce artifact; "
-                             "refusing to replace it (choose another --out)")
-        if manifest.is_file() and f'"stage": "{STAGE}"' not in manifest.read_text():
-            raise InputError(f"--out {out}: holds another stage's artifact; refusing to replace it")
+    refuse_foreign_folder(out, STAGE)
     hpm_sources = transitions = None
     params = {"data": data_digest(), "hpm": None, "transitions": None}
     inputs = {}

@@ -118,22 +118,6 @@ def load_confusion(path: Path):
     return tuple(tuple(float(value) for value in row) for row in matrix)
 
 
-def _check_out(out: Path) -> None:
-    from mocas_tools.artifacts import MANIFEST
-    from mocas_tools.errors import InputError
-
-    # The folder is replaced as a whole: never do that to one that is not ours.
-    if out.exists():
-        if not out.is_dir():
-            raise InputError(f"--out {out}: exists and is not a folder")
-        manifest = out / MANIFEST
-        if any(out.iterdir()) and not manifest.is_file():
-            raise InputError(f"--out {out}: a non-empty folder that is not a study artifact; "
-                             "refusing to replace it (choose another --out)")
-        if manifest.is_file() and f'"stage": "{STAGE}"' not in manifest.read_text():
-            raise InputError(f"--out {out}: holds another stage's artifact; refusing to replace it")
-
-
 def run(args: argparse.Namespace) -> Path:
     import pandas as pd
 
@@ -144,7 +128,7 @@ def run(args: argparse.Namespace) -> Path:
     from awac.study.report import write_study
     from awac.study.run import MIN_TEAMS, simulate_study, study_entries, study_results
     from awac.study.tasks import TASK_NAMES, bounds_of
-    from mocas_tools.artifacts import Artifact, build, plan
+    from mocas_tools.artifacts import Artifact, build, plan, refuse_foreign_folder
     from mocas_tools.errors import InputError
     from mocas_tools.progress import status, track
 
@@ -195,7 +179,7 @@ def run(args: argparse.Namespace) -> Path:
         "sensitivity": None if args.no_sensitivity else SENSITIVITY_TEAMS,
     }
     if args.out is not None:
-        _check_out(Path(args.out))
+        refuse_foreign_folder(Path(args.out), STAGE)
         artifact = Artifact(path=Path(args.out), stage=STAGE, stage_version=STAGE_VERSION,
                             params=stage_params, inputs=inputs)
     else:

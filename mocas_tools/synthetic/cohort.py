@@ -102,26 +102,10 @@ def build_cohort(out: Path | str | None = None, root: Path | str = ".", preset: 
         artifact = artifacts.plan(Path(root) / "datasets", f"cohort-{preset}", STAGE, STAGE_VERSION,
                                   stage_params)
     else:
-        _refuse_foreign_folder(Path(out))
+        artifacts.refuse_foreign_folder(Path(out), STAGE)
         artifact = artifacts.Artifact(Path(out), STAGE, STAGE_VERSION, stage_params)
 
     def fill(writer: artifacts.ArtifactWriter) -> None:
         writer.info.update(generate_cohort(writer.folder, params, seed, bag_format, preset))
 
     return artifacts.build(artifact, fill, force=force)
-
-
-def _refuse_foreign_folder(out: Path) -> None:
-    """An artifact write replaces what is at its path: only ever replace an
-    earlier cohort, never a user's folder that happens to have that name."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
-    if not out.is_dir() or not any(out.iterdir()):
-        return
-    try:
-        stage = json.loads((out / artifacts.MANIFEST).read_text()).get("stage")
-    except (OSError, ValueError):
-        stage = None
-    if stage != STAGE:
-        raise InputError(f"--out {out}: a non-empty folder that is not a simulate artifact; "
-                         "refusing to replace it (choose another folder)")

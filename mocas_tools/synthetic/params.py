@@ -8,7 +8,7 @@ docs/synthetic-cohort.md for each one and where it comes from). A preset is a
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from mocas_tools.errors import InputError
