@@ -15,6 +15,7 @@ configuration through ``husformer.load_pretrained``'s default backend.
 
     python bench/apm.py            # about a minute on an idle core
     python bench/apm.py --quick    # fewer repetitions
+    python bench/apm.py --adam foreach   # Adam's foreach (or fused) kernels, both sides
 """
 
 from __future__ import annotations
@@ -81,6 +82,8 @@ def _training_step(model: torch.nn.Module, optimiser: torch.optim.Optimizer,
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--adam", choices=("default", "foreach", "fused"), default="default",
+                        help="Adam implementation for every training loop (the same on both sides)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -126,16 +129,19 @@ def main(argv: list[str] | None = None) -> int:
     train_inputs = _windows(TRAIN_BATCH, seed=2)
     train_tensors = {k: torch.from_numpy(v) for k, v in train_inputs.items()}
     labels = torch.arange(TRAIN_BATCH) % 3
+    adam_options = {"default": {}, "foreach": {"foreach": True},
+                    "fused": {"fused": True}}[args.adam]
     train_calls = {}
     for mode in ("channel", "time"):
         model = Husformer(models[mode].config).train()
         train_calls[f"ours-{mode}"] = _training_step(
-            model, torch.optim.Adam(model.parameters(), lr=1e-3),
+            model, torch.optim.Adam(model.parameters(), lr=1e-3, **adam_options),
             lambda m=model: m(train_tensors), labels)
     reference_train = ReferenceHusformer(shapes).train()
     ordered = [train_tensors[m["name"]] for m in RAW_MOCAS_MODALITIES]
     train_calls["reference"] = _training_step(
-        reference_train, torch.optim.Adam(reference_train.parameters(), lr=1e-3),
+        reference_train,
+        torch.optim.Adam(reference_train.parameters(), lr=1e-3, **adam_options),
         lambda: reference_train(*ordered), labels)
     training = _timed_rounds(train_calls, train_rounds, train_per_round, warmup=2)
 
@@ -146,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<22}{_percentile_ms(latency[name], 50):>9.3f}"
               f"{_percentile_ms(latency[name], 99):>9.3f}{throughput:>13.0f}")
     print()
-    print(f"{'training (batch 64)':<22}{'win/s':>9}")
+    print(f"{'training (batch 64)':<22}{'win/s':>9}   (Adam: {args.adam})")
     train_rate = {name: TRAIN_BATCH / statistics.median(values) for name, values in training.items()}
     for name, rate in train_rate.items():
         print(f"{name:<22}{rate:>9.0f}")

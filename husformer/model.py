@@ -19,27 +19,40 @@ the weights (see `husformer.export`). The computation is the original's
 How it is made fast without changing the function (each is exact algebra, not
 an approximation; tests compare against a plain implementation):
 
-- Positions are precomputed buffers; attention is
-  `scaled_dot_product_attention`; nothing is allocated per call besides
+- Positions are precomputed buffers; nothing is allocated per call besides
   activations.
-- Modalities with the same token count share one *stacked* encoder: their
-  weights are stacked on a modality axis and one batched matmul serves them
-  all, so the 5 cross-modal encoders of raw MOCAS run as 3 (2 in time mode).
+- Modalities with the same token count keep their weights *stacked* on a
+  modality axis, so one batched matmul serves every modality of a group for
+  the query, FFN and output maps (5 cross-modal encoders of raw MOCAS: 3
+  groups, 2 in time mode).
 - Key and value of a cross-modal encoder are the encoder's *input* at every
-  layer (as in the original). Their LayerNorm statistics are therefore the same
-  for every layer; only the affine part differs, and an affine followed by a
-  linear map is one linear map. So the keys and values of all layers of all
-  modalities of a group come from one LayerNorm and one matmul with folded
-  weights, instead of layers x modalities separate LayerNorm + projection
-  pairs. The stored parameters stay the original's (LayerNorm gain and bias,
-  projection weight and bias): the folding happens in forward.
+  layer (as in the original), the same tokens for every modality. Their
+  LayerNorm statistics are therefore the same for every layer and modality,
+  and keys and values are linear in the normalised tokens. So they are never
+  computed (in the original they are the largest tensors: layers x modalities
+  x 2 x width features per token): each layer maps its queries into the
+  normalised token space (the query map, the key map and both LayerNorm
+  affines fold into one W x H*W matrix per modality; the bias of the key
+  cancels in the softmax), one bmm scores the queries of every modality,
+  group and head against the shared tokens, one softmax and one dropout serve
+  them all, one bmm takes the weighted token sums (plus the weights' sum, for
+  the value bias), and the value and output maps, folded into one matrix,
+  follow (`cross_modal_encoders`). The folded matrices are computed from the
+  stored parameters in forward (so the state dict is the original's layout)
+  and cached while gradients are off and no parameter changed.
+- Dropout draws its masks from 16 random bits per element (`dropout`), a few
+  times cheaper on CPU than F.dropout's bernoulli_, which was the largest cost
+  of a training step; the attention of the final encoder uses SDPA at
+  inference and plain ops in training (SDPA's CPU dropout path is slower).
 
 Differences from the original code, on purpose: a 3-logit classifier (the
 original fell back to one output), the embedded key/value tokens and their
 embedding-dropout mask are shared by every cross-modal encoder and by key and
 value (the original embedded them per encoder and drew separate masks for key
 and value of the same tensor; this only changes which units dropout removes
-together in training, not the function at inference), positions count
+together in training, not the function at inference), dropout rates are
+rounded to a multiple of 2**-16 (0.1 -> 0.100006; survivors are scaled by the
+realised keep rate, so expectations are exact), positions count
 1..L regardless of the input's values (the original's fairseq positions gave
 position 0, a zero vector, to a token whose first feature was exactly 0.0), and
 per-modality input normalisation lives inside the model as buffers.
@@ -75,6 +88,57 @@ RAW_MOCAS_MODALITIES: tuple[dict[str, Any], ...] = (
 # A channel whose training-set standard deviation is below this is constant:
 # it is centred but not scaled (dividing by ~0 would blow it up).
 MIN_STD = 1e-6
+
+
+# Dropout masks from 16 random bits per element: torch's CPU bernoulli_ (what
+# F.dropout uses) draws each element through a float distribution and was the
+# largest single cost of a training step here (a quarter of it at batch 64);
+# int64 words from the same generator, split into int16 and compared with a
+# threshold, give the same masks' distribution several times faster. The drop
+# rate is p rounded to a multiple of 2**-16 (0.1 -> 0.100006) and survivors
+# are scaled by the inverse of the realised keep rate, so the expectation is
+# exact; torch.manual_seed still fixes every mask.
+_MASK_LEVELS = 1 << 16
+
+
+def _keep_mask(shape: torch.Size, p: float, like: Tensor) -> Tensor:
+    """A (shape) tensor of 0 and 1/(1-p'), zeros with probability p' ~ p."""
+    count = math.prod(shape)
+    words = torch.empty((count + 3) // 4, dtype=torch.int64, device=like.device)
+    words.random_(-(1 << 63), None)  # the full 64-bit range: every int16 uniform
+    bits = words.view(torch.int16)[:count].view(shape)
+    # At least one level kept, so that p just below 1 cannot divide by zero.
+    dropped_levels = min(round(p * _MASK_LEVELS), _MASK_LEVELS - 1)
+    # Converted first, compared in place: bool tensors and bool->float casts
+    # take torch's slow scalar path on CPU, int16->float and float >= are
+    # vectorised (4-5x faster for the whole mask here). float32 holds every
+    # int16 exactly (bf16/fp16 would round values near the threshold).
+    keep = bits.to(torch.float32).ge_(dropped_levels - _MASK_LEVELS // 2)
+    keep = keep.mul_(_MASK_LEVELS / (_MASK_LEVELS - dropped_levels))
+    return keep if like.dtype == torch.float32 else keep.to(like.dtype)
+
+
+def dropout(x: Tensor, p: float, training: bool) -> Tensor:
+    """Inverted dropout as F.dropout, with the cheaper masks of `_keep_mask`."""
+    if not training or p <= 0.0:
+        return x
+    return x * _keep_mask(x.shape, p, x)
+
+
+def attention(q: Tensor, k: Tensor, v: Tensor, p: float, training: bool) -> Tensor:
+    """softmax(q k^T / sqrt(d)) v with dropout p on the weights in training.
+
+    At inference this is scaled_dot_product_attention (and what ONNX export
+    traces). In training SDPA's CPU path with dropout is its math fallback,
+    whose NaN-safe softmax adds isneginf/all/where passes over the scores; the
+    plain three ops with our dropout are faster here.
+    """
+    if not training or p <= 0.0:
+        return F.scaled_dot_product_attention(q, k, v)
+    # The scale goes on q (L x hw per head), smaller than the scores (L x L).
+    scores = torch.matmul(q * (1.0 / math.sqrt(q.shape[-1])), k.transpose(-2, -1))
+    weights = torch.softmax(scores, dim=-1)
+    return torch.matmul(dropout(weights, p, True), v)
 
 
 @dataclass
@@ -287,15 +351,17 @@ class CrossModalLayer(nn.Module):
 
 
 class CrossModalStack(nn.Module):
-    """The cross-modal encoders of ``modalities`` modalities with the same
-    token count, run together (see the module docstring)."""
+    """The parameters of the cross-modal encoders of ``modalities``
+    modalities with the same token count (stacked on a modality axis), and
+    the per-group steps of their computation; `cross_modal_encoders` runs
+    every group's layer together."""
 
     def __init__(self, modalities: int, tokens: int, config: HusformerConfig) -> None:
         super().__init__()
         width, heads = config.width, config.heads
         self.modalities, self.tokens, self.width, self.heads = modalities, tokens, width, heads
         self.scale = math.sqrt(width)
-        self.attn_dropout, self.relu_dropout = config.attn_dropout, config.relu_dropout
+        self.relu_dropout = config.relu_dropout
         self.res_dropout, self.embed_dropout = config.res_dropout, config.embed_dropout
         # Parameters per layer (not one tensor over layers): indexing a
         # layer out of a stacked parameter costs a full-size zero gradient
@@ -306,56 +372,145 @@ class CrossModalStack(nn.Module):
         self.final_norm_bias = nn.Parameter(torch.zeros(modalities, width))
         self.register_buffer("query_positions", sinusoidal_positions(tokens, width))
 
-    def forward(self, queries: Tensor, key_value_normed: Tensor) -> Tensor:
-        """queries: (M, B, L, W) projected tokens, modality axis first;
-        key_value_normed: (B, N, W), the embedded (scaled, positioned,
-        dropped-out) key/value tokens after a LayerNorm without affine.
-        Returns (M, B, L, W)."""
-        batch, tokens_kv = key_value_normed.shape[0], key_value_normed.shape[1]
-        width, heads, mods, blocks = self.width, self.heads, self.modalities, self.blocks
-        head_width, length = width // heads, self.tokens
-        # Fold every layer's key/value LayerNorm affine into its projection:
-        # (x * g + b) @ W + c == x @ (g[:, None] * W) + (b @ W + c).
-        norm_weight = torch.stack([block.attn_norm_weight for block in blocks])
-        norm_bias = torch.stack([block.attn_norm_bias for block in blocks])
-        kv_weight = torch.stack([block.key_value_weight for block in blocks])
-        kv_bias = torch.stack([block.key_value_bias for block in blocks])
-        folded_weight = norm_weight[..., :, None] * kv_weight          # (layers, M, W, 2W)
-        folded_bias = (norm_bias[..., None, :] @ kv_weight).squeeze(-2) + kv_bias
-        key_value = torch.addmm(folded_bias.reshape(-1), key_value_normed.reshape(-1, width),
-                                folded_weight.permute(2, 0, 1, 3).reshape(width, -1))
-        # (B, N, layers, M, 2, H, hw) -> (layers, 2, M*B, H, N, hw), made
-        # contiguous once so that each layer's keys and values are views;
-        # unbind, not indexing: an index's backward fills a whole zero tensor.
-        key_value = key_value.view(batch, tokens_kv, len(blocks), mods, 2, heads, head_width)
-        key_value = key_value.permute(2, 4, 3, 0, 5, 1, 6).reshape(
-            len(blocks), 2, mods * batch, heads, tokens_kv, head_width)
-        keys_values = [layer.unbind(0) for layer in key_value.unbind(0)]
-
-        # Activations are (M, B*L, W): one bmm per linear map serves every
-        # modality (a broadcast matmul would copy the weights per sample).
+    def embed(self, queries: Tensor) -> Tensor:
+        """(M, B, L, W) projected tokens -> (M, B*L, W) scaled, positioned,
+        dropped out: the encoder's input."""
+        mods, batch, length, width = queries.shape
         x = (queries * self.scale + self.query_positions).reshape(mods, batch * length, width)
-        x = F.dropout(x, self.embed_dropout, self.training)
-        attn_dropout = self.attn_dropout if self.training else 0.0
-        for index, block in enumerate(blocks):
-            h = F.layer_norm(x, (width,))
-            h = torch.addcmul(block.attn_norm_bias[:, None], h, block.attn_norm_weight[:, None])
-            q = torch.baddbmm(block.query_bias[:, None], h, block.query_weight)
-            q = q.view(mods * batch, length, heads, head_width).transpose(1, 2)
-            key, value = keys_values[index]
-            attended = F.scaled_dot_product_attention(q, key, value, dropout_p=attn_dropout)
-            attended = attended.transpose(1, 2).reshape(mods, batch * length, width)
-            attended = torch.baddbmm(block.out_bias[:, None], attended, block.out_weight)
-            x = x + F.dropout(attended, self.res_dropout, self.training)
-            h = F.layer_norm(x, (width,))
-            h = torch.addcmul(block.ffn_norm_bias[:, None], h, block.ffn_norm_weight[:, None])
-            h = F.relu(torch.baddbmm(block.fc1_bias[:, None], h, block.fc1_weight))
-            h = F.dropout(h, self.relu_dropout, self.training)
-            h = torch.baddbmm(block.fc2_bias[:, None], h, block.fc2_weight)
-            x = x + F.dropout(h, self.res_dropout, self.training)
-        x = F.layer_norm(x, (width,))
+        return dropout(x, self.embed_dropout, self.training)
+
+    def folded_maps(self) -> list[tuple[Tensor, Tensor, Tensor]]:
+        """Per layer, the attention maps folded from the stored weights
+        (`score_queries`, `attend_out`): (score weight (M, W, H*W), score
+        bias (M, 1, H*W), output map (M, H*(W+1), W)).
+
+        Computed for all layers at once (a few ops on stacked weights instead
+        of a dozen per layer), and kept between calls while gradients are off
+        and no parameter has changed (every in-place update, load_state_dict
+        included, bumps a tensor's version), so inference pays nothing."""
+        blocks = self.blocks
+        parameters = [p for block in blocks for p in (
+            block.attn_norm_weight, block.attn_norm_bias, block.query_weight, block.query_bias,
+            block.key_value_weight, block.key_value_bias, block.out_weight)]
+        # The modes change the maps' kind (inference tensors, autocast dtype).
+        key = tuple((id(p), p.data_ptr(), p._version) for p in parameters) + (
+            torch.is_inference_mode_enabled(), torch.is_autocast_enabled("cpu"),
+            torch.is_autocast_enabled("cuda"))
+        cached = getattr(self, "_folded_cache", None)
+        if not torch.is_grad_enabled() and cached is not None and cached[0] == key:
+            return cached[1]
+        layers, mods, width, heads = len(blocks), self.modalities, self.width, self.heads
+        head_width = width // heads
+        score_scale = 1.0 / math.sqrt(head_width)
+        gain = torch.stack([block.attn_norm_weight for block in blocks])[..., None]  # (l, M, W, 1)
+        shift = torch.stack([block.attn_norm_bias for block in blocks])[..., None, :]
+        query_weight = torch.stack([block.query_weight for block in blocks])   # (l, M, W, W)
+        query_bias = torch.stack([block.query_bias for block in blocks])[..., None, :]
+        kv_weight = torch.stack([block.key_value_weight for block in blocks])  # (l, M, W, 2W)
+        kv_bias = torch.stack([block.key_value_bias for block in blocks])[..., None, :]
+        out_weight = torch.stack([block.out_weight for block in blocks])
+        # score_h(x_i, y_j) = s q_h(x_i) . k_h(y_j) with q = LN_g,b(x) Wq + bq and
+        # k = (y_hat g + b) Wk + bk; the terms constant in j cancel in the
+        # softmax, so score_h = (LN(x_i) A_h + c_h) . y_hat_j with
+        # A_h = s (g Wq_h)(g Wk_h)^T and c_h = s (b Wq_h + bq_h)(g Wk_h)^T.
+        folded_query = (gain * query_weight).view(layers, mods, width, heads, head_width)
+        folded_query_bias = (shift @ query_weight + query_bias).view(
+            layers, mods, heads, head_width)
+        folded_key = (gain * kv_weight[..., :width]).view(layers, mods, width, heads, head_width)
+        score_weight = torch.einsum("lmahd,lmchd->lmahc", folded_query, folded_key) * score_scale
+        score_bias = torch.einsum("lmhd,lmchd->lmhc", folded_query_bias, folded_key) * score_scale
+        # A head's output sum_j p_j v_h(y_j), v = (y_hat g + b) Wv + bv, is
+        # [sum_j p_j y_hat_j, sum_j p_j] [g Wv_h; b Wv_h + bv_h]; the output
+        # map Wo follows, and the two fold into one (H*(W+1), W) matrix.
+        value_weight = gain * kv_weight[..., width:]
+        value_bias = shift @ kv_weight[..., width:] + kv_bias[..., width:]
+        value_map = torch.cat([value_weight, value_bias], dim=-2).view(
+            layers, mods, width + 1, heads, head_width)
+        out_map = torch.einsum("lmchd,lmhdo->lmhco", value_map,
+                               out_weight.view(layers, mods, heads, head_width, width))
+        maps = list(zip(score_weight.reshape(layers, mods, width, heads * width).unbind(0),
+                        score_bias.reshape(layers, mods, 1, heads * width).unbind(0),
+                        out_map.reshape(layers, mods, heads * (width + 1), width).unbind(0)))
+        if not torch.is_grad_enabled():
+            self._folded_cache = (key, maps)
+        return maps
+
+    def score_queries(self, maps: tuple[Tensor, Tensor, Tensor], x: Tensor) -> Tensor:
+        """A layer's queries mapped into key-token space: (B, M*L*H, W), rows
+        in (modality, token, head) order, whose dot product with an affine-free
+        LayerNorm-ed key/value token is the attention score (`folded_maps`)."""
+        score_weight, score_bias, _ = maps
+        mods, width, heads = self.modalities, self.width, self.heads
+        q = torch.baddbmm(score_bias, F.layer_norm(x, (width,)), score_weight)
+        batch = x.shape[1] // self.tokens
+        return q.view(mods, batch, self.tokens * heads, width).transpose(0, 1).reshape(
+            batch, mods * self.tokens * heads, width)
+
+    def attend_out(self, maps: tuple[Tensor, Tensor, Tensor], index: int,
+                   mixed: Tensor) -> Tensor:
+        """From ``mixed`` (B, M*L*H, W+1): each query row's attention-weighted
+        sum of the affine-free key/value tokens and of 1 (the weights' sum,
+        not 1 under dropout), to the attention block's output (M, B*L, W)."""
+        mods, width, heads = self.modalities, self.width, self.heads
+        batch = mixed.shape[0]
+        mixed = mixed.view(batch, mods, self.tokens * heads * (width + 1)).transpose(0, 1)
+        mixed = mixed.reshape(mods, batch * self.tokens, heads * (width + 1))
+        return torch.baddbmm(self.blocks[index].out_bias[:, None], mixed, maps[2])
+
+    def feed_forward(self, index: int, x: Tensor, attended: Tensor) -> Tensor:
+        """The residual attention update and the residual FFN of layer ``index``."""
+        block, width = self.blocks[index], self.width
+        x = x + dropout(attended, self.res_dropout, self.training)
+        h = F.layer_norm(x, (width,))
+        h = torch.addcmul(block.ffn_norm_bias[:, None], h, block.ffn_norm_weight[:, None])
+        h = F.relu(torch.baddbmm(block.fc1_bias[:, None], h, block.fc1_weight))
+        h = dropout(h, self.relu_dropout, self.training)
+        h = torch.baddbmm(block.fc2_bias[:, None], h, block.fc2_weight)
+        return x + dropout(h, self.res_dropout, self.training)
+
+    def finish(self, x: Tensor) -> Tensor:
+        """Final LayerNorm; (M, B*L, W) -> (M, B, L, W)."""
+        x = F.layer_norm(x, (self.width,))
         x = torch.addcmul(self.final_norm_bias[:, None], x, self.final_norm_weight[:, None])
-        return x.view(mods, batch, length, width)
+        return x.view(self.modalities, -1, self.tokens, self.width)
+
+
+def cross_modal_encoders(stacks: Sequence[CrossModalStack], queries: Sequence[Tensor],
+                         key_value_normed: Tensor, attn_dropout: float,
+                         training: bool) -> list[Tensor]:
+    """Every cross-modal encoder at once.
+
+    ``queries[g]``: (M_g, B, L_g, W) projected tokens of group g;
+    ``key_value_normed``: (B, N, W), the embedded (scaled, positioned,
+    dropped-out) key/value tokens after a LayerNorm without affine.
+    Returns (M_g, B, L_g, W) per group.
+
+    Every modality attends to the same key/value tokens, and keys and values
+    are linear in them, so keys and values are never computed: the queries
+    are mapped into key-token space (`score_queries`), one bmm per layer gives
+    the scores of every modality, group and head against the shared tokens,
+    one softmax and one dropout serve them all, one bmm gives the weighted
+    token sums, and the value and output maps are applied after
+    (`attend_out`). Exact algebra: the original's per-layer, per-modality
+    key/value projections of all N tokens are the largest tensors it makes.
+    """
+    batch, tokens_kv, _ = key_value_normed.shape
+    ones = key_value_normed.new_ones(batch, tokens_kv, 1)
+    values_and_one = torch.cat([key_value_normed, ones], dim=-1)   # (B, N, W+1)
+    keys_t = key_value_normed.transpose(1, 2)                       # (B, W, N), a view
+    xs = [stack.embed(q) for stack, q in zip(stacks, queries)]
+    rows = [stack.modalities * stack.tokens * stack.heads for stack in stacks]
+    maps = [stack.folded_maps() for stack in stacks]
+    for index in range(len(stacks[0].blocks)):
+        score_rows = [stack.score_queries(m[index], x) for stack, m, x in zip(stacks, maps, xs)]
+        score_rows = score_rows[0] if len(score_rows) == 1 else torch.cat(score_rows, dim=1)
+        weights = torch.softmax(torch.bmm(score_rows, keys_t), dim=-1)
+        weights = dropout(weights, attn_dropout, training)
+        mixed = torch.bmm(weights, values_and_one)                   # (B, R, W+1)
+        parts = mixed.split(rows, dim=1) if len(rows) > 1 else (mixed,)
+        xs = [stack.feed_forward(index, x, stack.attend_out(m[index], index, part))
+              for stack, m, x, part in zip(stacks, maps, xs, parts)]
+    return [stack.finish(x) for stack, x in zip(stacks, xs)]
 
 
 class SelfAttentionBlock(nn.Module):
@@ -382,13 +537,12 @@ class SelfAttentionBlock(nn.Module):
         heads = self.heads
         qkv = self.qkv(self.attn_norm(x)).view(batch, length, 3, heads, width // heads)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)
-        attended = F.scaled_dot_product_attention(
-            q, k, v, dropout_p=self.attn_dropout if self.training else 0.0)
+        attended = attention(q, k, v, self.attn_dropout, self.training)
         attended = self.out(attended.transpose(1, 2).reshape(batch, length, width))
-        x = x + F.dropout(attended, self.res_dropout, self.training)
+        x = x + dropout(attended, self.res_dropout, self.training)
         h = F.relu(self.fc1(self.ffn_norm(x)))
-        h = self.fc2(F.dropout(h, self.relu_dropout, self.training))
-        return x + F.dropout(h, self.res_dropout, self.training)
+        h = self.fc2(dropout(h, self.relu_dropout, self.training))
+        return x + dropout(h, self.res_dropout, self.training)
 
 
 class Husformer(nn.Module):
@@ -482,20 +636,19 @@ class Husformer(nn.Module):
         (what ONNX export traces)."""
         tokens = [module(window) for module, window in zip(self.inputs, windows)]
         key_value = torch.cat(tokens, dim=1) * self.scale + self.key_value_positions
-        key_value = F.dropout(key_value, self.embed_dropout, self.training)
+        key_value = dropout(key_value, self.embed_dropout, self.training)
         key_value = F.layer_norm(key_value, (self.width,))
-        outputs = []
-        for members, stack in zip(self.groups, self.cross):
-            queries = tokens[members[0]][None] if len(members) == 1 else \
-                torch.stack([tokens[i] for i in members], dim=0)
-            outputs.append(stack(queries, key_value))
+        queries = [tokens[members[0]][None] if len(members) == 1 else
+                   torch.stack([tokens[i] for i in members], dim=0) for members in self.groups]
+        outputs = cross_modal_encoders(self.cross, queries, key_value,
+                                       self.config.attn_dropout, self.training)
         fused = torch.cat([outputs[group][slot] for group, slot in self._slots], dim=1)
-        x = F.dropout(fused * self.scale + self.fused_positions, self.embed_dropout, self.training)
+        x = dropout(fused * self.scale + self.fused_positions, self.embed_dropout, self.training)
         for block in self.fusion:
             x = block(x)
         x = self.fusion_norm(x)
         pooled = torch.matmul(self.pool_weight, x) + self.pool_bias
-        hidden = F.dropout(F.relu(self.proj1(pooled)), self.out_dropout, self.training)
+        hidden = dropout(F.relu(self.proj1(pooled)), self.out_dropout, self.training)
         return self.proj2(hidden) + pooled
 
     def forward_tensors(self, *windows: Tensor) -> Tensor:

@@ -224,3 +224,86 @@ def test_bad_configs_are_refused(change, message):
 def test_unknown_config_keys_are_refused():
     with pytest.raises(InputError, match="unknown keys"):
         HusformerConfig.from_dict({"modalities": TINY, "depth": 3})
+
+
+# -- the fast paths: dropout masks, folded attention, cached folds -------------
+
+def test_dropout_masks_have_the_configured_rate_scale_and_seed():
+    from husformer.model import dropout
+    ones = torch.ones(400, 500)
+    torch.manual_seed(11)
+    first = dropout(ones, 0.1, True)
+    torch.manual_seed(11)
+    again = dropout(ones, 0.1, True)
+    assert torch.equal(first, again)                       # the seed fixes the mask
+    assert not torch.equal(first, dropout(ones, 0.1, True))
+    dropped = (first == 0).float().mean().item()
+    # 200,000 draws: the binomial sd of the rate is 0.00067.
+    assert abs(dropped - 0.1) < 0.003
+    kept = first[first != 0]
+    torch.testing.assert_close(kept, torch.full_like(kept, kept[0].item()))
+    assert abs(kept[0].item() - 1 / 0.9) < 1e-4            # inverted dropout
+    assert abs(first.mean().item() - 1.0) < 0.01           # expectation kept
+    # Masks are not shared across positions (rows and columns both vary).
+    assert 0 < (first[:, 0] == 0).sum() < 400 and 0 < (first[0] == 0).sum() < 500
+    assert dropout(ones, 0.1, False) is ones and dropout(ones, 0.0, True) is ones
+
+
+def test_training_path_and_its_gradients_are_the_originals_function():
+    # The training path (folded keys/values, mask-drawing dropout, manual
+    # attention) against the reference's autograd. Dropout 1e-9 rounds to
+    # no dropped mask level, so every training-only branch runs and keeps
+    # everything; the reference runs without dropout.
+    shapes = [(m["channels"], m["samples"]) for m in TINY]
+    tiny = dict(attn_dropout=1e-9, relu_dropout=1e-9, res_dropout=1e-9, embed_dropout=1e-9)
+    original = _reference_with_random_norms(shapes, seed=6).eval()
+    model = Husformer(HusformerConfig(modalities=TINY, **tiny)).train()
+    reference.copy_reference_into(original, model)
+    windows = _windows(TINY, batch=4, seed=3)
+    labels = torch.tensor([0, 1, 2, 1])
+    expected, got = original(*windows.values()), model(windows)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-4)
+    torch.nn.functional.cross_entropy(expected, labels).backward()
+    torch.nn.functional.cross_entropy(got, labels).backward()
+    torch.testing.assert_close(model.head.weight.grad, original.out_layer.weight.grad,
+                               atol=1e-5, rtol=1e-4)
+    for module, projection in zip(model.inputs, original.projections):
+        torch.testing.assert_close(module.projection.weight.grad, projection.weight.grad[:, :, 0],
+                                   atol=1e-5, rtol=1e-4)
+    # A cross-modal key/value weight: folded in forward, so its gradient
+    # flows back through the fold.
+    wk = original.cross[0].layers[1].self_attn.in_proj_weight.grad[30:60]
+    torch.testing.assert_close(model.cross[model._slots[0][0]].blocks[1]
+                               .key_value_weight.grad[model._slots[0][1], :, :30], wk.T,
+                               atol=1e-5, rtol=1e-4)
+    assert wk.abs().max() > 1e-6
+
+
+def test_cached_attention_folds_follow_every_weight_change():
+    torch.manual_seed(2)
+    model = Husformer(HusformerConfig(modalities=TINY)).eval()
+    windows = _windows(TINY, batch=2, seed=4)
+
+    def uncached(state):
+        fresh = Husformer(model.config).eval()
+        fresh.load_state_dict(state)
+        with torch.no_grad():
+            return fresh(windows)
+
+    with torch.no_grad():
+        before = model(windows)
+        assert torch.equal(model(windows), before)          # served from the cache
+        weight = model.cross[0].blocks[2].key_value_weight
+        weight.add_(0.5 * torch.randn_like(weight))          # an in-place update
+        changed = model(windows)
+    assert not torch.allclose(changed, before, atol=1e-4)
+    torch.testing.assert_close(changed, uncached(model.state_dict()), atol=0, rtol=0)
+    torch.manual_seed(3)
+    other = Husformer(model.config).state_dict()
+    model.load_state_dict(other)                            # new weights, same tensors
+    with torch.no_grad():
+        torch.testing.assert_close(model(windows), uncached(other), atol=0, rtol=0)
+    with torch.inference_mode():
+        inference = model(windows)
+    with torch.no_grad():
+        torch.testing.assert_close(model(windows), inference)
