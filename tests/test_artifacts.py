@@ -102,3 +102,19 @@ def test_params_must_be_plain_json():
         artifacts.fingerprint("s", 1, {"x": float("nan")}, {})
     with pytest.raises(TypeError):
         artifacts.fingerprint("s", 1, {"x": object()}, {})
+
+
+def test_out_guard_refuses_a_users_folder_and_another_stages_artifact(tmp_path):
+    users = tmp_path / "mine"
+    users.mkdir()
+    (users / "notes.txt").write_text("keep me")
+    with pytest.raises(ArtifactError, match="not a reproduce artifact"):
+        artifacts.refuse_foreign_folder(users, "reproduce")
+    other = artifacts.build(artifacts.plan(tmp_path, "x", "simulate", 1, {}), _fill("a"))
+    with pytest.raises(ArtifactError, match="a 'simulate' artifact, not a reproduce artifact"):
+        artifacts.refuse_foreign_folder(other, "reproduce")
+    artifacts.refuse_foreign_folder(other, "simulate")
+    artifacts.refuse_foreign_folder(tmp_path / "absent", "reproduce")
+    (tmp_path / "empty").mkdir()
+    artifacts.refuse_foreign_folder(tmp_path / "empty", "reproduce")
+    assert (users / "notes.txt").read_text() == "keep me"
