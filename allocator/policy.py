@@ -1,4 +1,5 @@
-"""Pickle-free policy inference: `load_policy(path).allocate(objective, subjective, current)`.
+"""Pickle-free policy inference: `load_policy(name_or_path).allocate(objective, subjective, current)`,
+and `add_policy` to put a trained policy into the model zoo (mocas_tools.zoo).
 
 A trained allocator is stored as `policy.json` (the network's shape, the
 observation scaling and the allocation bounds) and `policy.pt` (a plain torch
@@ -125,22 +126,43 @@ class AllocatorPolicy:
         return self.allocations[self.action_index(observation)].copy()
 
 
-def load_policy(name_or_path: str | Path) -> AllocatorPolicy:
-    """Load a policy from a train-allocator artifact folder (verified) or a folder
-    holding policy.json + policy.pt. Names in the model zoo are not served yet."""
-    import torch
+ZOO_KIND = "allocator"
+ZOO_LICENCE = "synthetic data, MIT like the code"
+
+
+def load_policy(name_or_path: str | Path, zoo_root: Path | str | None = None) -> AllocatorPolicy:
+    """Load a policy from a train-allocator artifact folder (verified), a folder
+    holding policy.json + policy.pt, or a model-zoo name of kind "allocator"
+    (its files' sha256 checked against the registry). ``zoo_root``: look names
+    up in this zoo folder (default: $AWAC_ZOO_DIR, else the installed zoo)."""
+    from mocas_tools import zoo
 
     folder = Path(name_or_path)
-    if not folder.is_dir():
-        raise InputError(f"{name_or_path}: no such allocator folder (model-zoo names are not "
-                         "supported yet; pass a train-allocator artifact path)")
-    if (folder / "manifest.json").is_file():
-        from mocas_tools.artifacts import verify
-        verify(folder, TRAIN_STAGE)
-    config_path, weights_path = folder / POLICY_CONFIG, folder / POLICY_WEIGHTS
+    if folder.is_dir():
+        if (folder / "manifest.json").is_file():
+            from mocas_tools.artifacts import verify
+            verify(folder, TRAIN_STAGE)
+        config_path, weights_path = folder / POLICY_CONFIG, folder / POLICY_WEIGHTS
+        source = str(folder)
+    elif zoo.is_model_name(str(name_or_path), root=zoo_root):
+        files = zoo.fetch(str(name_or_path), kind=ZOO_KIND, root=zoo_root)
+        if "config" not in files or "weights" not in files:
+            raise InputError(f"zoo model {name_or_path!r}: no policy config and weights files")
+        config_path, weights_path = files["config"], files["weights"]
+        source = f"zoo model {name_or_path!r}"
+    else:
+        known = ", ".join(zoo.model_names(kind=ZOO_KIND, root=zoo_root)) or "none"
+        raise InputError(f"{name_or_path}: no such allocator folder or zoo allocator name "
+                         f"(zoo allocators: {known})")
+    return _load_files(config_path, weights_path, source)
+
+
+def _load_files(config_path: Path, weights_path: Path, source: str) -> AllocatorPolicy:
+    import torch
+
     for required in (config_path, weights_path):
         if not required.is_file():
-            raise InputError(f"{folder}: missing {required.name}")
+            raise InputError(f"{source}: missing {required.name}")
     try:
         config = json.loads(config_path.read_text())
     except (OSError, json.JSONDecodeError) as err:
@@ -157,4 +179,72 @@ def load_policy(name_or_path: str | Path) -> AllocatorPolicy:
     try:
         return AllocatorPolicy(config, state_dict)
     except InputError as err:
-        raise InputError(f"{folder}: {err}") from err
+        raise InputError(f"{source}: {err}") from err
+
+
+def _p_ppo_vs_random(evaluation: dict[str, Any]) -> float | None:
+    for test in evaluation.get("pairwise_ttests_bonferroni") or []:
+        if {test.get("a"), test.get("b")} == {"ppo", "random"}:
+            return test.get("p_bonf")
+    return None
+
+
+def add_policy(name: str, allocator_artifact_folder: Path | str, *,
+               root: Path | str | None = None, description: str = "",
+               licence: str = ZOO_LICENCE, overwrite: bool = False) -> dict[str, Any]:
+    """Register a train-allocator artifact's policy.json + policy.pt (verified,
+    and loaded once to prove they work) as a zoo model of kind "allocator", with
+    the setting and HPM it was trained on and its eval.json metrics (PPO's ratio
+    to the oracle, the Bonferroni p of PPO against random)."""
+    from mocas_tools import zoo
+    from mocas_tools.artifacts import verify
+
+    folder = Path(allocator_artifact_folder)
+    manifest = verify(folder, TRAIN_STAGE)
+    load_policy(folder)
+    try:
+        evaluation = json.loads((folder / "eval.json").read_text())
+        methods = evaluation["methods"]
+        metrics = {
+            "ppo_ratio_to_oracle": float(evaluation["ppo_ratio_to_oracle"]),
+            "p_ppo_vs_random": _p_ppo_vs_random(evaluation),
+            "ppo_beats_random": bool(evaluation["ppo_beats_random"]),
+            "states": int(evaluation["states"]), "eval_seed": int(evaluation["seed"]),
+            "p_team_mean": {method: float(values["mean"]) for method, values in methods.items()},
+            "ratio_to_oracle": {method: values["ratio_to_oracle"]
+                                for method, values in methods.items()},
+        }
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"{folder}: eval.json lacks what the zoo records "
+                         f"({type(err).__name__}: {err})") from err
+    params = manifest["params"]
+    trained_on = {
+        "setting": {key: params[key] for key in ("operators", "cameras", "min_cameras",
+                                                 "max_cameras") if key in params},
+        "hpm_fingerprint": manifest.get("inputs", {}).get("hpm"),
+        "timesteps": params.get("timesteps"), "n_envs": params.get("n_envs"),
+        "ppo_seed": params.get("seed"), "reward": params.get("reward"),
+        "train_allocator_fingerprint": manifest["fingerprint"],
+    }
+    # Where the HPM came from, when its artifacts are in the same root (a
+    # hand-written hpm.json has none); a present but corrupt one is an error.
+    hpm = zoo.input_manifest(folder, "hpm", "fit-hpm", required=False)
+    dataset = zoo.input_manifest(hpm["path"], "dataset", "prepare", required=False) if hpm else None
+    recordings = (zoo.input_manifest(dataset["path"], "recordings", "simulate", required=False)
+                  if dataset else None)
+    if recordings is not None:
+        trained_on.update({"data": "synthetic cohort (awac simulate)",
+                           "preset": recordings["params"].get("preset"),
+                           "seed": recordings["params"].get("seed"),
+                           "participants": recordings.get("info", {}).get("participants"),
+                           "windows": dataset.get("info", {}).get("windows_kept"),
+                           "dataset_fingerprint": dataset["fingerprint"]})
+    else:
+        trained_on["data"] = "an hpm.json whose artifacts are not beside this allocator"
+    setting = trained_on["setting"]
+    return zoo.add_files(
+        name, ZOO_KIND, {"config": folder / POLICY_CONFIG, "weights": folder / POLICY_WEIGHTS},
+        trained_on=trained_on, metrics=metrics, licence=licence, root=root, overwrite=overwrite,
+        description=description or (
+            f"PPO allocator, {setting.get('operators')} operators, {setting.get('cameras')} "
+            f"cameras ({setting.get('min_cameras')}..{setting.get('max_cameras')} each)"))

@@ -1,179 +1,36 @@
-"""The model zoo: shipped models by name, with verified files.
+"""The model zoo's APM-specific parts: adding a Husformer (weights, ONNX graph
+and a golden input with its output) and checking that golden output.
 
-The registry (``registry.json``) and its files live in the package
-``awac_zoo`` (source: ``checkpoints/zoo/awac_zoo/``), which is part of the
-wheel, so ``load_pretrained("<name>")`` works from any installed copy, offline.
-``AWAC_ZOO_DIR`` (or the ``root`` argument) points at another zoo folder of
-the same layout, e.g. a temporary one in tests.
-
-``registry.json``::
-
-    {"registry_version": 1,
-     "models": [{"name": "...", "kind": "apm" | "allocator", "description": "...",
-                 "files": {"model": {"path": "<name>/model.pt", "sha256": "...", "size": 0}, ...},
-                 "trained_on": {...}, "metrics": {...}, "licence": "...",
-                 "awac_version": "...", "added": "<iso time>"}]}
-
-The registry is generic: an APM has files ``model`` (husformer.export format),
-``onnx`` and ``golden`` (a stored input and its output, ``.npz``); another
-kind ships whatever files it needs, added with `add_files`. Every file's
-sha256 is checked before it is handed out.
+The generic registry (names, entries, sha256-verified `fetch`, `add_files`)
+is `mocas_tools.zoo`, shared with the allocator's policies; it is re-exported
+here so ``husformer.zoo.fetch`` and friends keep working. An APM has files
+``model`` (husformer.export format), ``onnx`` and ``golden`` (``.npz``).
 """
 
 from __future__ import annotations
 
-import importlib.resources
 import json
-import os
-import re
-import shutil
 from collections.abc import Mapping
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mocas_tools.artifacts import package_version, sha256_file
 from mocas_tools.errors import InputError
+from mocas_tools.zoo import (KINDS, NAME_PATTERN, REGISTRY_FILE, REGISTRY_VERSION,
+                             SOURCE_ZOO, ZOO_ENV, add_files, fetch, get_entry, is_model_name,
+                             load_registry, model_names, source_zoo, zoo_root)
 
-REGISTRY_FILE = "registry.json"
-REGISTRY_VERSION = 1
-ZOO_ENV = "AWAC_ZOO_DIR"
-KINDS = ("apm", "allocator")
-NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9._-]{0,99}$")
+__all__ = [  # the generic registry (re-exported), then the APM parts
+    "KINDS", "NAME_PATTERN", "REGISTRY_FILE", "REGISTRY_VERSION", "SOURCE_ZOO", "ZOO_ENV",
+    "add_files", "fetch", "get_entry", "is_model_name", "load_registry", "model_names",
+    "source_zoo", "zoo_root",
+    "GOLDEN_OUTPUT", "GOLDEN_TOLERANCE", "golden_input", "add_model", "load_golden",
+    "check_golden", "add_fit_apm_fold", "SYNTHETIC_LICENCE",
+]
+
 GOLDEN_OUTPUT = "__proba__"  # key of the stored output in golden.npz
 GOLDEN_TOLERANCE = 1e-4
-
-
-def zoo_root(root: Path | str | None = None) -> Path:
-    """The zoo folder: ``root``, else $AWAC_ZOO_DIR, else the installed awac_zoo."""
-    if root is not None:
-        return Path(root)
-    if os.environ.get(ZOO_ENV):
-        return Path(os.environ[ZOO_ENV])
-    try:
-        # Installed packages are unpacked on disk (wheels are), so the
-        # resource folder is a real path.
-        return Path(str(importlib.resources.files("awac_zoo")))
-    except ModuleNotFoundError:
-        # An editable install made before awac_zoo existed: use the source tree.
-        source = Path(__file__).resolve().parents[1] / "checkpoints" / "zoo" / "awac_zoo"
-        if source.is_dir():
-            return source
-        raise InputError("the model zoo (package awac_zoo) is not installed") from None
-
-
-def load_registry(root: Path | str | None = None) -> dict[str, Any]:
-    folder = zoo_root(root)
-    path = folder / REGISTRY_FILE
-    if not path.is_file():
-        return {"registry_version": REGISTRY_VERSION, "models": []}
-    try:
-        registry = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: unreadable model registry ({err})") from err
-    if not isinstance(registry, dict) or not isinstance(registry.get("models"), list):
-        raise InputError(f"{path}: not a model registry (no 'models' list)")
-    if registry.get("registry_version", 0) > REGISTRY_VERSION:
-        raise InputError(f"{path}: registry version {registry['registry_version']} is newer "
-                         "than this awac reads; upgrade awac")
-    return registry
-
-
-def model_names(kind: str | None = None, root: Path | str | None = None) -> list[str]:
-    return [entry["name"] for entry in load_registry(root)["models"]
-            if kind is None or entry.get("kind") == kind]
-
-
-def is_model_name(name: str, root: Path | str | None = None) -> bool:
-    return bool(NAME_PATTERN.match(name)) and name in model_names(root=root)
-
-
-def get_entry(name: str, root: Path | str | None = None) -> dict[str, Any]:
-    """The registry entry of ``name``; InputError listing the known names."""
-    for entry in load_registry(root)["models"]:
-        if entry["name"] == name:
-            return entry
-    known = ", ".join(model_names(root=root)) or "none"
-    raise InputError(f"unknown zoo model {name!r} (known: {known})")
-
-
-def fetch(name: str, kind: str | None = None, root: Path | str | None = None) -> dict[str, Path]:
-    """Paths of ``name``'s files by role, after checking every sha256."""
-    entry = get_entry(name, root)
-    if kind is not None and entry.get("kind") != kind:
-        raise InputError(f"zoo model {name!r} is a {entry.get('kind')} model, not {kind}")
-    folder = zoo_root(root)
-    paths = {}
-    for role, record in entry["files"].items():
-        path = folder / record["path"]
-        if not path.is_file():
-            raise InputError(f"zoo model {name!r}: file {record['path']} is missing from {folder}")
-        if sha256_file(path) != record["sha256"]:
-            raise InputError(f"zoo model {name!r}: file {record['path']} does not match its "
-                             "sha256 in the registry (modified or corrupt)")
-        paths[role] = path
-    return paths
-
-
-def _write_registry(folder: Path, registry: Mapping[str, Any]) -> None:
-    staging = folder / (REGISTRY_FILE + ".incomplete")
-    staging.write_text(json.dumps(registry, indent=2, allow_nan=False) + "\n")
-    os.replace(staging, folder / REGISTRY_FILE)
-
-
-def add_files(name: str, kind: str, files: Mapping[str, Path | str], *,
-              trained_on: Mapping[str, Any], metrics: Mapping[str, Any], licence: str,
-              description: str = "", root: Path | str | None = None,
-              overwrite: bool = False) -> dict[str, Any]:
-    """Copy ``files`` (role -> path) into ``<zoo>/<name>/`` and register them.
-
-    Any kind of model (an allocator policy too). ``trained_on`` and
-    ``metrics`` must be plain JSON values. Returns the new registry entry.
-    """
-    if not NAME_PATTERN.match(name):
-        raise InputError(f"zoo model name {name!r}: use lower-case letters, digits, '.', '_' "
-                         "or '-', starting with a letter or digit")
-    if kind not in KINDS:
-        raise InputError(f"zoo model {name!r}: kind must be one of {KINDS}, got {kind!r}")
-    if not files:
-        raise InputError(f"zoo model {name!r}: no files")
-    folder = zoo_root(root)
-    registry = load_registry(folder)
-    if name in [entry["name"] for entry in registry["models"]] and not overwrite:
-        raise InputError(f"zoo model {name!r} already exists in {folder} (overwrite=True "
-                         "replaces it)")
-    sources = {role: Path(path) for role, path in files.items()}
-    for role, path in sources.items():
-        if not path.is_file():
-            raise InputError(f"zoo model {name!r}: file {path} (role {role}) does not exist")
-    entry: dict[str, Any] = {
-        "name": name, "kind": kind, "description": description, "files": {},
-        "trained_on": dict(trained_on), "metrics": dict(metrics), "licence": licence,
-        "awac_version": package_version(),
-        "added": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-    }
-    json.dumps(entry, allow_nan=False)  # refuse non-plain metadata before copying anything
-    target = folder / name
-    staging = folder / (name + ".incomplete")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    try:
-        for role, path in sources.items():
-            shutil.copyfile(path, staging / path.name)
-            entry["files"][role] = {"path": f"{name}/{path.name}",
-                                    "sha256": sha256_file(staging / path.name),
-                                    "size": (staging / path.name).stat().st_size}
-        if target.exists():
-            shutil.rmtree(target)
-        os.replace(staging, target)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    registry["registry_version"] = REGISTRY_VERSION
-    registry["models"] = [e for e in registry["models"] if e["name"] != name] + [entry]
-    _write_registry(folder, registry)
-    return entry
 
 
 def golden_input(model, seed: int = 0, batch: int = 4) -> dict[str, np.ndarray]:
@@ -192,10 +49,11 @@ def golden_input(model, seed: int = 0, batch: int = 4) -> dict[str, np.ndarray]:
 
 def add_model(name: str, model, *, trained_on: Mapping[str, Any], metrics: Mapping[str, Any],
               licence: str, description: str = "", root: Path | str | None = None,
-              golden: Mapping[str, np.ndarray] | None = None, overwrite: bool = False
-              ) -> dict[str, Any]:
-    """Put a Husformer into the zoo: its weights (husformer.export format), its
-    ONNX graph, and a golden input with the output this model gives for it."""
+              golden: Mapping[str, np.ndarray] | None = None, overwrite: bool = False,
+              info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Put a Husformer into the zoo: its weights (husformer.export format, with
+    ``info`` as the checkpoint's metadata), its ONNX graph, and a golden input
+    with the output this model gives for it."""
     import tempfile
 
     import torch
@@ -212,7 +70,7 @@ def add_model(name: str, model, *, trained_on: Mapping[str, Any], metrics: Mappi
         raise InputError(f"golden input may not use the key {GOLDEN_OUTPUT!r}")
     with tempfile.TemporaryDirectory() as scratch:
         scratch_path = Path(scratch)
-        save_model(scratch_path / "model.pt", model)
+        save_model(scratch_path / "model.pt", model, info=info)
         export_onnx(model, scratch_path / "model.onnx")
         np.savez(scratch_path / "golden.npz", **golden, **{GOLDEN_OUTPUT: proba})
         return add_files(name, "apm", {"model": scratch_path / "model.pt",
@@ -246,3 +104,72 @@ def check_golden(name: str, root: Path | str | None = None, backend: str = "auto
         raise InputError(f"zoo model {name!r}: output differs from its golden output by "
                          f"{error:.2e} (> {GOLDEN_TOLERANCE})")
     return error
+
+
+FIT_APM_STAGE = "fit-apm"
+SYNTHETIC_LICENCE = "synthetic data, MIT like the code"
+
+
+def _metric_summary(values: Mapping[str, Any]) -> dict[str, float]:
+    return {"mean": float(values["mean"]), "sd": float(values["sd"])}
+
+
+def add_fit_apm_fold(name: str, apm_folder: Path | str, fold: int, *,
+                     root: Path | str | None = None, description: str = "",
+                     licence: str = SYNTHETIC_LICENCE, overwrite: bool = False
+                     ) -> dict[str, Any]:
+    """Register fold ``fold``'s model.pt of a fit-apm artifact (verified) as an
+    APM zoo model: the CV macro-F1 and accuracy (mean, sd over folds) of the
+    artifact's split, that fold's own test metrics, and the data it was trained
+    on, read from the dataset and simulate manifests beside it."""
+    from husformer.export import load_model, read_checkpoint
+    from mocas_tools.artifacts import verify
+    from mocas_tools.zoo import input_manifest
+
+    folder = Path(apm_folder)
+    manifest = verify(folder, FIT_APM_STAGE)
+    model_path = folder / f"fold_{fold}" / "model.pt"
+    if not model_path.is_file():
+        folds = manifest.get("info", {}).get("folds", "?")
+        raise InputError(f"{folder}: no fold {fold} model ({model_path.name} under fold_{fold}/; "
+                         f"the artifact has {folds} folds)")
+    try:
+        overall = json.loads((folder / "metrics.json").read_text())
+        fold_metrics = json.loads((folder / f"fold_{fold}" / "metrics.json").read_text())
+        metrics = {
+            "split": overall["split"], "folds": int(overall["folds"]), "fold": int(fold),
+            "cv_macro_f1": _metric_summary(overall["husformer"]["macro_f1"]),
+            "cv_accuracy": _metric_summary(overall["husformer"]["accuracy"]),
+            "baselines_cv_macro_f1": {
+                model: _metric_summary(overall[model]["macro_f1"])
+                for model in ("majority", "logistic_regression") if model in overall},
+            "fold_test": {"accuracy": float(fold_metrics["husformer"]["accuracy"]),
+                          "macro_f1": float(fold_metrics["husformer"]["macro_f1"]),
+                          "windows": int(fold_metrics["windows"]["test"]),
+                          "participants": list(fold_metrics["participants"]["test"])},
+        }
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"{folder}: metrics.json of the artifact or of fold {fold} lacks what "
+                         f"the zoo records ({type(err).__name__}: {err})") from err
+    dataset = input_manifest(folder, "dataset", "prepare")
+    recordings = input_manifest(dataset["path"], "recordings", "simulate")
+    info = read_checkpoint(model_path).get("info", {})
+    trained_on = {
+        "data": "synthetic cohort (awac simulate)",
+        "preset": recordings["params"].get("preset"), "seed": recordings["params"].get("seed"),
+        "participants": recordings.get("info", {}).get("participants"),
+        "windows": dataset.get("info", {}).get("windows_kept"),
+        "fold_train_participants": list(info.get("trained_on", [])),
+        "fold_val_participants": list(info.get("validated_on", [])),
+        "recordings_fingerprint": recordings["fingerprint"],
+        "dataset_fingerprint": dataset["fingerprint"],
+        "fit_apm_fingerprint": manifest["fingerprint"],
+        "fit_apm_params": {key: value for key, value in manifest["params"].items()
+                           if isinstance(value, (int, float, str, bool, dict))},
+    }
+    model = load_model(model_path)
+    return add_model(name, model, trained_on=trained_on, metrics=metrics, licence=licence,
+                     description=description or (
+                         f"Husformer, fold {fold} of {metrics['folds']} ({metrics['split']} split), "
+                         f"trained on the {trained_on['preset']} synthetic cohort"),
+                     root=root, overwrite=overwrite, info=info)

@@ -3,8 +3,9 @@ venv, and from another folder, offline, load a zoo model by name and predict.
 
 The build runs on a copy of the source tree (so the working tree gets no
 build/ folder). A tiny random model is added to the copy's zoo, so that the
-machinery is proven even before a trained model ships; every model the real
-registry ships is checked too. The fresh venv gets the dependencies from
+machinery is proven even before a trained model ships, and likewise a tiny
+random allocator policy; every model the real registry ships (APMs and
+allocator policies) is checked too. The fresh venv gets the dependencies from
 this venv's site-packages through a .pth file (nothing is downloaded), and the
 test asserts that awac is imported from the new venv, not from the editable
 install here.
@@ -22,12 +23,14 @@ import numpy as np
 import pytest
 import torch
 
+from allocator.policy import build_network
 from husformer import Husformer, HusformerConfig, zoo
 
 REPO = Path(__file__).resolve().parents[1]
 SOURCES = ["pyproject.toml", "README.md", "awac", "mocas_tools", "husformer", "hpm_fit",
            "allocator", "checkpoints/zoo"]
 TEST_MODEL = "wheel-test-random"
+TEST_POLICY = "wheel-test-policy"
 
 
 def _copy_sources(target: Path) -> None:
@@ -61,7 +64,9 @@ def test_wheel_ships_the_zoo_and_loads_a_model_by_name_offline(tmp_path):
         width=8, heads=2, layers=1))
     zoo.add_model(TEST_MODEL, model, root=zoo_folder, trained_on={"dataset": "none"},
                   metrics={}, licence="MIT (test fixture)")
+    _add_random_policy(zoo_folder, tmp_path / "policy")
     shipped = zoo.model_names(kind="apm")
+    shipped_policies = zoo.model_names(kind="allocator")
 
     dist = tmp_path / "dist"
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
@@ -84,7 +89,8 @@ def test_wheel_ships_the_zoo_and_loads_a_model_by_name_offline(tmp_path):
     script = textwrap.dedent(f"""
         import json, sys
         import numpy as np
-        import husformer, awac_zoo
+        import allocator, husformer, awac_zoo
+        from allocator import load_policy
         from husformer import load_pretrained, zoo
         names = {json.dumps([TEST_MODEL, *shipped])}
         out = {{"husformer": husformer.__file__, "zoo": awac_zoo.__file__,
@@ -95,6 +101,11 @@ def test_wheel_ships_the_zoo_and_loads_a_model_by_name_offline(tmp_path):
             proba = predictor.predict_proba({{k: v[0] for k, v in window.items()}})
             out["errors"][name] = float(np.abs(proba - expected[0]).max())
             out["backend"] = predictor.backend
+        out["allocator"] = allocator.__file__
+        out["allocations"] = {{}}
+        for name in {json.dumps([TEST_POLICY, *shipped_policies])}:
+            cameras = load_policy(name).allocate([1.0, 1.0], [0.0, 0.0], [3, 3])
+            out["allocations"][name] = [int(c) for c in cameras]
         print(json.dumps(out))
     """)
     report = json.loads(_run([str(python), "-c", script], cwd=elsewhere).strip().splitlines()[-1])
@@ -105,3 +116,28 @@ def test_wheel_ships_the_zoo_and_loads_a_model_by_name_offline(tmp_path):
     for name, error in report["errors"].items():
         assert error <= zoo.GOLDEN_TOLERANCE, (name, error)
     assert np.isfinite(list(report["errors"].values())).all()
+    assert report["allocator"].startswith(str(venv)), report["allocator"]
+    assert set(report["allocations"]) == {TEST_POLICY, *shipped_policies}
+    for name, cameras in report["allocations"].items():
+        assert len(cameras) == 2 and sum(cameras) == 6 and min(cameras) >= 1, (name, cameras)
+
+
+def _add_random_policy(zoo_folder: Path, scratch: Path) -> None:
+    """A 2-operator, 6-camera policy with random weights, as train-allocator writes it."""
+    config = {"format": "awac-allocator-policy", "format_version": 1, "operators": 2,
+              "cameras": 6, "min_cameras": 1, "max_cameras": 5, "observation_size": 10,
+              "action_count": 5, "hidden_sizes": [8], "activation": "tanh",
+              "scaling": {"objective_range": [0.0, 2.0], "subjective_range": [-2.0, 2.0],
+                          "min_cameras": 1, "max_cameras": 5, "objective_per_camera": 0.3,
+                          "subjective_per_camera": 0.8,
+                          "blocks": ["objective_cwl", "subjective_cwl", "cameras",
+                                     "objective_cwl_at_zero_cameras",
+                                     "subjective_cwl_at_zero_cameras"]}}
+    scratch.mkdir()
+    torch.manual_seed(12)
+    torch.save(build_network(10, [8], 5, "tanh").state_dict(), scratch / "policy.pt")
+    (scratch / "policy.json").write_text(json.dumps(config))
+    zoo.add_files(TEST_POLICY, "allocator", {"config": scratch / "policy.json",
+                                             "weights": scratch / "policy.pt"},
+                  root=zoo_folder, trained_on={"dataset": "none"}, metrics={},
+                  licence="MIT (test fixture)")

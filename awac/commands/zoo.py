@@ -1,4 +1,5 @@
-"""`awac zoo`: the shipped model zoo (husformer.zoo): list, show, check."""
+"""`awac zoo`: the shipped model zoo (mocas_tools.zoo): list, show, check, and the
+developer commands that add a fit-apm fold or a trained allocator to it."""
 
 from __future__ import annotations
 
@@ -13,20 +14,42 @@ DESCRIPTION = """\
 The models shipped inside awac (package awac_zoo), loadable by name with
 husformer.load_pretrained(NAME) (APMs) or allocator.load_policy(NAME).
 
-  awac zoo list           one line per model: name, kind, data, metrics
-  awac zoo show NAME      the registry entry (files with sha256, data, metrics, licence)
-  awac zoo check NAME     verify the files' sha256 and, for an APM, its golden output
+  awac zoo list                    one line per model: name, kind, data, metrics
+  awac zoo show NAME               the registry entry (files with sha256, data, metrics, licence)
+  awac zoo check NAME              verify the files' sha256, an APM's golden output, that a policy loads
 
---zoo DIR (or $AWAC_ZOO_DIR) reads another zoo folder of the same layout."""
+Developers (these write into the source tree's zoo, checkpoints/zoo/awac_zoo,
+unless --zoo DIR is given; checkpoints/zoo/build_zoo.sh rebuilds the shipped zoo):
+
+  awac zoo add-apm APM_ARTIFACT --fold K --name NAME
+                                   register fold K's model.pt of a fit-apm artifact
+  awac zoo add-allocator ALLOCATOR_ARTIFACT --name NAME
+                                   register a train-allocator artifact's policy
+
+--zoo DIR (or $AWAC_ZOO_DIR for list/show/check) reads another zoo folder of
+the same layout."""
+
+ADD_ACTIONS = ("add-apm", "add-allocator")
 
 
 def register(subparsers, common: argparse.ArgumentParser) -> None:
-    parser = add_command(subparsers, common, "zoo", help="list and inspect the shipped models",
+    parser = add_command(subparsers, common, "zoo", help="list, inspect and add zoo models",
                          run=run, description=DESCRIPTION)
-    parser.add_argument("action", choices=("list", "show", "check"), help="what to do")
-    parser.add_argument("name", nargs="?", metavar="NAME", help="a model name (show, check)")
+    parser.add_argument("action", choices=("list", "show", "check", *ADD_ACTIONS),
+                        help="what to do")
+    parser.add_argument("target", nargs="?", metavar="NAME|ARTIFACT",
+                        help="a model name (show, check) or an artifact folder (add-apm, "
+                             "add-allocator)")
     parser.add_argument("--zoo", type=Path, default=None, metavar="DIR",
-                        help="zoo folder (default: $AWAC_ZOO_DIR, else the installed zoo)")
+                        help="zoo folder (default: $AWAC_ZOO_DIR, else the installed zoo; "
+                             "for add-*: the source tree's checkpoints/zoo/awac_zoo)")
+    parser.add_argument("--name", default=None, help="name of the model to add (add-*)")
+    parser.add_argument("--fold", type=int, default=None, metavar="K",
+                        help="which fold's model to add (add-apm)")
+    parser.add_argument("--description", default="", help="description (add-*; default: "
+                        "made from the artifact)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace a model of the same name (add-*)")
 
 
 def _summary(values: dict[str, Any], limit: int = 4) -> str:
@@ -35,28 +58,92 @@ def _summary(values: dict[str, Any], limit: int = 4) -> str:
     return ",".join(plain[:limit]) or "-"
 
 
-def run(args: argparse.Namespace) -> None:
+def _data_summary(trained_on: dict[str, Any]) -> str:
+    keys = ("preset", "seed", "participants", "windows")
+    if any(key in trained_on for key in keys):
+        return _summary({key: trained_on[key] for key in keys if key in trained_on})
+    return _summary(trained_on)
+
+
+def _metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
+    try:
+        if kind == "apm":
+            f1 = metrics["cv_macro_f1"]
+            return (f"macro_f1={f1['mean']:.3f}±{f1['sd']:.3f} ({metrics['split']} CV, "
+                    f"{metrics['folds']} folds),fold{metrics['fold']}_test_macro_f1="
+                    f"{metrics['fold_test']['macro_f1']:.3f}")
+        if kind == "allocator":
+            p_value = metrics.get("p_ppo_vs_random")
+            return (f"ppo/oracle={metrics['ppo_ratio_to_oracle']:.4f},p_vs_random="
+                    f"{'n/a' if p_value is None else format(p_value, '.2g')}")
+    except (KeyError, TypeError, ValueError):
+        pass  # an entry made by hand or by an older awac: fall back to its plain values
+    return _summary(metrics)
+
+
+def _add(args: argparse.Namespace) -> Path:
+    from mocas_tools import zoo
+    from mocas_tools.errors import InputError
+
+    if not args.target:
+        raise InputError(f"zoo {args.action} needs an artifact folder")
+    if not args.name:
+        raise InputError(f"zoo {args.action} needs --name NAME")
+    target_zoo = args.zoo if args.zoo is not None else zoo.source_zoo()
+    if args.action == "add-apm":
+        from husformer.zoo import add_fit_apm_fold
+
+        if args.fold is None:
+            raise InputError("zoo add-apm needs --fold K (which fold's model.pt to ship)")
+        entry = add_fit_apm_fold(args.name, args.target, args.fold, root=target_zoo,
+                                 description=args.description, overwrite=args.overwrite)
+    else:
+        from allocator.policy import add_policy
+
+        if args.fold is not None:
+            raise InputError("zoo add-allocator takes no --fold")
+        entry = add_policy(args.name, args.target, root=target_zoo,
+                           description=args.description, overwrite=args.overwrite)
+    folder = Path(target_zoo) / entry["name"]
+    print(f"{entry['name']}\t{entry['kind']}\tadded to {target_zoo}\t"
+          f"metrics: {_metrics_summary(entry['kind'], entry['metrics'])}")
+    return folder
+
+
+def run(args: argparse.Namespace) -> Path | None:
     from husformer import zoo
     from mocas_tools.errors import InputError
 
+    if args.action in ADD_ACTIONS:
+        return _add(args)
+    if args.fold is not None or args.name is not None or args.overwrite or args.description:
+        raise InputError(f"zoo {args.action}: --name, --fold, --description and --overwrite "
+                         "are for add-apm and add-allocator")
     if args.action == "list":
-        if args.name:
+        if args.target:
             raise InputError("zoo list takes no NAME")
         for entry in zoo.load_registry(args.zoo)["models"]:
-            print(f"{entry['name']}\t{entry.get('kind', '?')}\t"
-                  f"data: {_summary(entry.get('trained_on', {}))}\t"
-                  f"metrics: {_summary(entry.get('metrics', {}))}")
+            kind = entry.get("kind", "?")
+            print(f"{entry['name']}\t{kind}\t"
+                  f"data: {_data_summary(entry.get('trained_on', {}))}\t"
+                  f"metrics: {_metrics_summary(kind, entry.get('metrics', {}))}")
         return None
-    if not args.name:
+    if not args.target:
         raise InputError(f"zoo {args.action} needs a model NAME "
                          f"(known: {', '.join(zoo.model_names(root=args.zoo)) or 'none'})")
     if args.action == "show":
-        print(json.dumps(zoo.get_entry(args.name, args.zoo), indent=2))
+        print(json.dumps(zoo.get_entry(args.target, args.zoo), indent=2))
         return None
-    entry = zoo.get_entry(args.name, args.zoo)
-    files = zoo.fetch(args.name, root=args.zoo)
-    print(f"{args.name}: {len(files)} files match their sha256")
+    entry = zoo.get_entry(args.target, args.zoo)
+    files = zoo.fetch(args.target, root=args.zoo)
+    print(f"{args.target}: {len(files)} files match their sha256")
     if entry.get("kind") == "apm" and "golden" in files:
-        error = zoo.check_golden(args.name, root=args.zoo)
-        print(f"{args.name}: golden output reproduced (max abs difference {error:.2e})")
+        error = zoo.check_golden(args.target, root=args.zoo)
+        print(f"{args.target}: golden output reproduced (max abs difference {error:.2e})")
+    if entry.get("kind") == "allocator":
+        from allocator.policy import load_policy
+
+        policy = load_policy(args.target, zoo_root=args.zoo)
+        print(f"{args.target}: policy loads ({policy.operators} operators, "
+              f"{policy.bounds.cameras} cameras)")
     return None

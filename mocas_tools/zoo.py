@@ -1,0 +1,231 @@
+"""The model zoo's registry: shipped models by name, with sha256-verified files.
+
+Generic over the kinds of model (an APM from husformer, an allocator policy),
+so it sits in the bottom layer: `husformer.zoo` adds the APM-specific parts
+(ONNX export and golden output) and `allocator.policy` loads policies by name,
+and neither needs the other.
+
+The registry (``registry.json``) and its files live in the package
+``awac_zoo`` (source: ``checkpoints/zoo/awac_zoo/``), which is part of the
+wheel, so a name resolves from any installed copy, offline. ``AWAC_ZOO_DIR``
+(or the ``root`` argument) points at another zoo folder of the same layout,
+e.g. a temporary one in tests.
+
+``registry.json``::
+
+    {"registry_version": 1,
+     "models": [{"name": "...", "kind": "apm" | "allocator", "description": "...",
+                 "files": {"model": {"path": "<name>/model.pt", "sha256": "...", "size": 0}, ...},
+                 "trained_on": {...}, "metrics": {...}, "licence": "...",
+                 "awac_version": "...", "added": "<iso time>"}]}
+
+Every file's sha256 is checked (by `fetch`) before it is handed out.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+import os
+import re
+import shutil
+from collections.abc import Mapping
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from mocas_tools.artifacts import package_version, sha256_file
+from mocas_tools.errors import InputError
+
+REGISTRY_FILE = "registry.json"
+REGISTRY_VERSION = 1
+ZOO_ENV = "AWAC_ZOO_DIR"
+KINDS = ("apm", "allocator")
+NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9._-]{0,99}$")
+# The zoo inside the source tree: where developers add the models that ship.
+SOURCE_ZOO = Path(__file__).resolve().parents[1] / "checkpoints" / "zoo" / "awac_zoo"
+
+
+def zoo_root(root: Path | str | None = None) -> Path:
+    """The zoo folder: ``root``, else $AWAC_ZOO_DIR, else the installed awac_zoo."""
+    if root is not None:
+        return Path(root)
+    if os.environ.get(ZOO_ENV):
+        return Path(os.environ[ZOO_ENV])
+    try:
+        # Installed packages are unpacked on disk (wheels are), so the
+        # resource folder is a real path.
+        return Path(str(importlib.resources.files("awac_zoo")))
+    except ModuleNotFoundError:
+        # An editable install made before awac_zoo existed: use the source tree.
+        if SOURCE_ZOO.is_dir():
+            return SOURCE_ZOO
+        raise InputError("the model zoo (package awac_zoo) is not installed") from None
+
+
+def source_zoo() -> Path:
+    """The source tree's zoo folder (for adding the models that ship); InputError
+    in an installed copy, which has no source tree to write into."""
+    if not (SOURCE_ZOO / "__init__.py").is_file():
+        raise InputError(f"{SOURCE_ZOO}: no source-tree zoo here (an installed awac); "
+                         "pass --zoo DIR")
+    return SOURCE_ZOO
+
+
+def load_registry(root: Path | str | None = None) -> dict[str, Any]:
+    folder = zoo_root(root)
+    path = folder / REGISTRY_FILE
+    if not path.is_file():
+        return {"registry_version": REGISTRY_VERSION, "models": []}
+    try:
+        registry = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: unreadable model registry ({err})") from err
+    if not isinstance(registry, dict) or not isinstance(registry.get("models"), list):
+        raise InputError(f"{path}: not a model registry (no 'models' list)")
+    if registry.get("registry_version", 0) > REGISTRY_VERSION:
+        raise InputError(f"{path}: registry version {registry['registry_version']} is newer "
+                         "than this awac reads; upgrade awac")
+    return registry
+
+
+def model_names(kind: str | None = None, root: Path | str | None = None) -> list[str]:
+    return [entry["name"] for entry in load_registry(root)["models"]
+            if kind is None or entry.get("kind") == kind]
+
+
+def is_model_name(name: str, root: Path | str | None = None) -> bool:
+    return bool(NAME_PATTERN.match(name)) and name in model_names(root=root)
+
+
+def get_entry(name: str, root: Path | str | None = None) -> dict[str, Any]:
+    """The registry entry of ``name``; InputError listing the known names."""
+    for entry in load_registry(root)["models"]:
+        if entry["name"] == name:
+            return entry
+    known = ", ".join(model_names(root=root)) or "none"
+    raise InputError(f"unknown zoo model {name!r} (known: {known})")
+
+
+def fetch(name: str, kind: str | None = None, root: Path | str | None = None) -> dict[str, Path]:
+    """Paths of ``name``'s files by role, after checking every sha256."""
+    entry = get_entry(name, root)
+    if kind is not None and entry.get("kind") != kind:
+        raise InputError(f"zoo model {name!r} is a {entry.get('kind')} model, not {kind}")
+    folder = zoo_root(root)
+    paths = {}
+    for role, record in entry["files"].items():
+        path = folder / record["path"]
+        if not path.is_file():
+            raise InputError(f"zoo model {name!r}: file {record['path']} is missing from {folder}")
+        if sha256_file(path) != record["sha256"]:
+            raise InputError(f"zoo model {name!r}: file {record['path']} does not match its "
+                             "sha256 in the registry (modified or corrupt)")
+        paths[role] = path
+    return paths
+
+
+def _write_registry(folder: Path, registry: Mapping[str, Any]) -> None:
+    staging = folder / (REGISTRY_FILE + ".incomplete")
+    staging.write_text(json.dumps(registry, indent=2, allow_nan=False) + "\n")
+    os.replace(staging, folder / REGISTRY_FILE)
+
+
+def add_files(name: str, kind: str, files: Mapping[str, Path | str], *,
+              trained_on: Mapping[str, Any], metrics: Mapping[str, Any], licence: str,
+              description: str = "", root: Path | str | None = None,
+              overwrite: bool = False) -> dict[str, Any]:
+    """Copy ``files`` (role -> path) into ``<zoo>/<name>/`` and register them.
+
+    Any kind of model. ``trained_on`` and ``metrics`` must be plain JSON
+    values. Nothing is written when an argument is refused. Returns the new
+    registry entry.
+    """
+    if not NAME_PATTERN.match(name):
+        raise InputError(f"zoo model name {name!r}: use lower-case letters, digits, '.', '_' "
+                         "or '-', starting with a letter or digit")
+    if kind not in KINDS:
+        raise InputError(f"zoo model {name!r}: kind must be one of {KINDS}, got {kind!r}")
+    if not files:
+        raise InputError(f"zoo model {name!r}: no files")
+    if not licence:
+        raise InputError(f"zoo model {name!r}: a licence note is required")
+    folder = zoo_root(root)
+    registry = load_registry(folder)
+    if name in [entry["name"] for entry in registry["models"]] and not overwrite:
+        raise InputError(f"zoo model {name!r} already exists in {folder} (overwrite=True, "
+                         "or --overwrite, replaces it)")
+    sources = {role: Path(path) for role, path in files.items()}
+    for role, path in sources.items():
+        if not path.is_file():
+            raise InputError(f"zoo model {name!r}: file {path} (role {role}) does not exist")
+    file_names = [path.name for path in sources.values()]
+    if len(set(file_names)) != len(file_names):
+        raise InputError(f"zoo model {name!r}: two files share a name ({file_names})")
+    entry: dict[str, Any] = {
+        "name": name, "kind": kind, "description": description, "files": {},
+        "trained_on": dict(trained_on), "metrics": dict(metrics), "licence": licence,
+        "awac_version": package_version(),
+        "added": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    try:  # refuse non-plain metadata before copying anything
+        json.dumps(entry, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"zoo model {name!r}: trained_on and metrics must be plain finite "
+                         f"JSON values ({err})") from err
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / name
+    staging = folder / (name + ".incomplete")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        for role, path in sources.items():
+            shutil.copyfile(path, staging / path.name)
+            entry["files"][role] = {"path": f"{name}/{path.name}",
+                                    "sha256": sha256_file(staging / path.name),
+                                    "size": (staging / path.name).stat().st_size}
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(staging, target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    registry["registry_version"] = REGISTRY_VERSION
+    registry["models"] = [e for e in registry["models"] if e["name"] != name] + [entry]
+    _write_registry(folder, registry)
+    return entry
+
+
+def input_manifest(artifact_folder: Path | str, key: str, stage: str,
+                   required: bool = True) -> dict[str, Any] | None:
+    """The verified manifest of the artifact that ``artifact_folder`` was made
+    from under input ``key`` (a fingerprint in its manifest), looked up in the
+    same artifact root (``ROOT/datasets``, ``ROOT/checkpoints/<kind>``,
+    ``ROOT/reports``), so a zoo entry can record the data it came from. When
+    it is not there: InputError, or None with ``required=False``; one that is
+    there but does not verify is always an error."""
+    from mocas_tools.artifacts import verify
+
+    folder = Path(artifact_folder).resolve()
+    manifest = verify(folder)
+    fingerprint = manifest.get("inputs", {}).get(key)
+    if not fingerprint:
+        raise InputError(f"{folder}: its manifest records no input {key!r}")
+    # The artifact store's layout (docs/interfaces.md): ROOT/datasets/x,
+    # ROOT/checkpoints/<kind>/x, ROOT/reports/x; else look beside the folder.
+    if folder.parent.name in ("datasets", "reports"):
+        artifact_root = folder.parents[1]
+    elif folder.parent.parent.name == "checkpoints":
+        artifact_root = folder.parents[2]
+    else:
+        artifact_root = None
+    patterns = ([f"datasets/*-{fingerprint}", f"checkpoints/*/*-{fingerprint}",
+                 f"reports/*-{fingerprint}"] if artifact_root is not None else [])
+    candidates = [path for pattern in patterns for path in sorted(artifact_root.glob(pattern))]
+    candidates += sorted(folder.parent.glob(f"*-{fingerprint}"))
+    for candidate in candidates:
+        if candidate.is_dir() and (candidate / "manifest.json").is_file():
+            return verify(candidate, stage)
+    if not required:
+        return None
+    raise InputError(f"{folder}: its {key} artifact (fingerprint {fingerprint}, stage {stage}) "
+                     "is not in the same artifact root; the zoo entry needs its provenance")
