@@ -132,8 +132,10 @@ def render_markdown(run: DemoRun, summary: dict[str, Any], figure_names: list[tu
         if f"allocator.{method}.p_team_mean" in s:
             lines.append(f"| {method} | {_number(s[f'allocator.{method}.p_team_mean'], 4)} | "
                          f"{_number(s[f'allocator.{method}.ratio_to_oracle'], 4)} |")
-    lines += ["", f"PPO against random: Bonferroni-corrected paired t-test p = "
-                  f"{s['allocator.p_ppo_vs_random']:.3g}.", "",
+    p_value = s["allocator.p_ppo_vs_random"]
+    # scipy reports 0.0 once p underflows a double; say so rather than print "p = 0".
+    p_text = "< 1e-300 (below what a double holds)" if p_value == 0 else f"= {p_value:.3g}"
+    lines += ["", f"PPO against random: Bonferroni-corrected paired t-test p {p_text}.", "",
               "The paper's own tables, reproduced from its data, with every mismatch explained: "
               f"`{run.path('reproduce') / 'report.md'}`.", "", "## Figures", ""]
     for caption, name in figure_names:
