@@ -67,6 +67,22 @@ class FitSettings:
     focal_gamma: float = 3.0
     lr: float = 1e-3
     gradient_clip: float = 0.8
+    optimizer: str = "adam"
+    weight_decay: float = 0.0
+    label_smoothing: float = 0.0
+    # Training-time augmentation (husformer.lightning_module.HusformerModule.augment).
+    # Whole-modality dropout at 0.15 by default: on the default synthetic cohort's
+    # participant split it raised Husformer's macro-F1 from 0.493 +- 0.047 to
+    # 0.586 +- 0.057 (0.3: 0.578 +- 0.041), level with the logistic regression
+    # (0.579 +- 0.083), same folds; gain/offset jitter alone gave 0.559 and on
+    # top of it 0.569, so they stay off (docs/fit-apm.md).
+    gain_jitter: float = 0.0
+    offset_jitter: float = 0.0
+    modality_dropout: float = 0.15
+    # The final network of a fold: the best epoch's weights (1), or the mean of
+    # the weights of the N best epochs by the selection metric (N > 1), all from
+    # one training run, chosen on the validation part alone.
+    average_best: int = 1
     # What picks the best epoch and stops a fold: the validation loss (smooth,
     # and it favours calibrated probabilities, which the HPM reads through
     # expected_cwl) or the validation macro-F1.
@@ -240,7 +256,7 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
 
     from husformer.datamodule import WindowDataModule
     from husformer.export import save_model
-    from husformer.lightning_module import HusformerModule
+    from husformer.lightning_module import EpochWeights, HusformerModule
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
     data = WindowDataModule(windows, fold.train, fold.val, fold.test,
@@ -249,7 +265,12 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
     focal_alpha = _focal_alpha(data.train_labels()) if settings.loss == "focal" else None
     module = HusformerModule(model_config(windows, settings), loss=settings.loss,
                              focal_alpha=focal_alpha, focal_gamma=settings.focal_gamma,
-                             lr=settings.lr)
+                             lr=settings.lr, optimizer=settings.optimizer,
+                             weight_decay=settings.weight_decay,
+                             label_smoothing=settings.label_smoothing,
+                             gain_jitter=settings.gain_jitter,
+                             offset_jitter=settings.offset_jitter,
+                             modality_dropout=settings.modality_dropout)
     module.net.set_normalisation(data.normalisation)
 
     checkpoint_dir = folder / "checkpoints.tmp"
@@ -258,11 +279,13 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
                            mode=mode, save_top_k=1, save_weights_only=True)
     stopper = EarlyStopping(monitor=monitor, mode=mode, patience=settings.patience)
     train_batches = -(-len(fold.train) // settings.batch_size)
+    keeper = EpochWeights(monitor, mode) if settings.average_best > 1 else None
     trainer = L.Trainer(
         max_epochs=settings.max_epochs, accelerator=hardware.accelerator,
         devices=_parse_devices(hardware.devices), num_nodes=hardware.num_nodes,
         strategy=hardware.strategy, deterministic=True,
-        gradient_clip_val=settings.gradient_clip, callbacks=[best, stopper],
+        gradient_clip_val=settings.gradient_clip,
+        callbacks=[best, stopper, *([keeper] if keeper else [])],
         logger=CSVLogger(save_dir=folder, name="logs", version=""),
         default_root_dir=folder, enable_progress_bar=not is_quiet(),
         enable_model_summary=False, num_sanity_val_steps=0,
@@ -274,6 +297,8 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
         return {}
     state = torch.load(best.best_model_path, map_location="cpu", weights_only=True)
     module.load_state_dict(state["state_dict"])
+    if keeper is not None:
+        module.net.load_state_dict(keeper.average(settings.average_best))
     shutil.rmtree(checkpoint_dir, ignore_errors=True)
     participants = fold.participants(windows.meta)
     save_model(folder / "model.pt", module.net,

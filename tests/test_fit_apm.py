@@ -173,6 +173,105 @@ def test_module_hyperparameters_are_plain_and_rebuild_the_network():
     assert rebuilt.net.config.to_dict() == config
 
 
+def _module(**options):
+    from husformer.lightning_module import HusformerModule
+    from husformer.model import HusformerConfig
+
+    config = HusformerConfig.from_manifest({n: s.to_json() for n, s in MODALITIES.items()},
+                                           width=10, layers=1).to_dict()
+    module = HusformerModule(config, **options)
+    meta, arrays = make_windows(participants=2, trials=3, windows_per_trial=4, seed=2)
+    from husformer.datamodule import channel_statistics
+
+    module.net.set_normalisation({n: channel_statistics(a) for n, a in arrays.items()})
+    import torch
+
+    inputs = {n: torch.from_numpy(a) for n, a in arrays.items()}
+    return module, inputs, torch.from_numpy(meta["label"].to_numpy().astype(np.int64))
+
+
+def test_augmentation_is_off_by_default_seeded_and_does_what_it_says():
+    import torch
+
+    module, inputs, _ = _module()
+    assert module.augment(inputs) is inputs  # nothing asked, nothing changed
+
+    module, inputs, _ = _module(gain_jitter=0.2, offset_jitter=0.5)
+    torch.manual_seed(4)
+    first = module.augment(inputs)
+    torch.manual_seed(4)
+    again = module.augment(inputs)
+    for name, tensor in inputs.items():
+        assert first[name].shape == tensor.shape
+        torch.testing.assert_close(first[name], again[name])
+        assert not torch.allclose(first[name], tensor)
+        # Gain and offset are per window and channel: within one window's channel
+        # the change is affine, so the samples' order and correlation are kept.
+        if tensor.shape[-1] > 2:
+            x, y = tensor[0, 0].double(), first[name][0, 0].double()
+            assert abs(float(torch.corrcoef(torch.stack([x, y]))[0, 1])) > 0.999
+
+    module, inputs, _ = _module(modality_dropout=0.5)
+    torch.manual_seed(0)
+    blanked = module.augment(inputs)
+    for name, net_input in zip(module.net.names, module.net.inputs):
+        mean = net_input.input_mean[:, None]
+        is_blank = (blanked[name] == mean).flatten(1).all(dim=1)
+        kept = (blanked[name] == inputs[name]).flatten(1).all(dim=1)
+        assert (is_blank | kept).all()  # a modality is blanked whole or kept whole
+        assert 0 < int(is_blank.sum()) < len(is_blank)
+
+
+def test_label_smoothing_and_optimizer_options():
+    import torch
+    import torch.nn.functional as F
+
+    module, inputs, labels = _module(label_smoothing=0.2, optimizer="adamw", weight_decay=0.05)
+    logits = module(inputs)
+    # Smoothing changes the training loss only; validation stays plain cross entropy.
+    torch.testing.assert_close(module._loss(logits, labels), F.cross_entropy(logits, labels))
+    torch.testing.assert_close(module._training_loss(logits, labels),
+                               F.cross_entropy(logits, labels, label_smoothing=0.2))
+    optimiser = module.configure_optimizers()["optimizer"]
+    assert isinstance(optimiser, torch.optim.AdamW)
+    assert optimiser.param_groups[0]["weight_decay"] == 0.05
+    assert isinstance(_module()[0].configure_optimizers()["optimizer"], torch.optim.Adam)
+    with pytest.raises(ValueError, match="optimizer"):
+        _module(optimizer="sgd")
+    with pytest.raises(ValueError, match="modality_dropout"):
+        _module(modality_dropout=1.0)
+
+
+def test_epoch_weights_average_the_best_epochs_by_the_monitored_score():
+    import torch
+
+    from husformer.lightning_module import EpochWeights
+
+    class Trainer:
+        sanity_checking = False
+
+    module, _, _ = _module()
+    keeper = EpochWeights("val_loss", "min")
+    trainer = Trainer()
+    originals = []
+    for epoch, loss in enumerate([0.9, 0.5, 0.7, 0.6]):
+        for parameter in module.net.parameters():
+            parameter.data.fill_(float(epoch))
+        originals.append(float(epoch))
+        trainer.current_epoch = epoch
+        trainer.callback_metrics = {"val_loss": torch.tensor(loss)}
+        keeper.on_validation_end(trainer, module)
+    averaged = keeper.average(2)  # epochs 1 (0.5) and 3 (0.6)
+    head = next(k for k in averaged if k.endswith("head.weight"))
+    assert torch.all(averaged[head] == 2.0)
+    assert torch.all(keeper.average(1)[head] == 1.0)  # the best epoch alone
+    # The copies are copies: changing the network later does not change them.
+    for parameter in module.net.parameters():
+        parameter.data.fill_(-1.0)
+    assert torch.all(keeper.average(3)[head] == (1 + 3 + 2) / 3)
+    module.net.load_state_dict(averaged)  # a complete state for the network
+
+
 def test_baseline_features_and_predictions():
     from husformer import baselines
 
@@ -315,4 +414,8 @@ def test_bad_input_is_one_line_and_leaves_no_artifact(dataset, tmp_path, capsys)
     assert code == 2 and "--fold 3: folds are 0..2" in out.err
     code, out = fit_apm(root, dataset, "--folds", "9", capsys=capsys)
     assert code == 2 and "participants" in out.err and len(out.err.strip().splitlines()) == 1
+    code, out = fit_apm(root, dataset, "--modality-dropout", "1.5", capsys=capsys)
+    assert code == 2 and "--modality-dropout 1.5: must be in [0, 1)" in out.err
+    code, out = fit_apm(root, dataset, "--average-best", "0", capsys=capsys)
+    assert code == 2 and "--average-best 0" in out.err
     assert not (root / "checkpoints").exists() or not any((root / "checkpoints").rglob("manifest.json"))

@@ -19,6 +19,8 @@ STAGE = "fit-apm"
 FOLD_STAGE = "fit-apm-fold"
 # Bump when the meaning of the outputs changes.
 STAGE_VERSION = 1
+# HusformerConfig's dropouts, which --dropout sets together.
+DROPOUTS = ("attn_dropout", "relu_dropout", "res_dropout", "embed_dropout", "out_dropout")
 
 DESCRIPTION = """\
 Cross-validate the Husformer APM (paper section III-A) on a prepare artifact:
@@ -59,6 +61,27 @@ def register(subparsers, common: argparse.ArgumentParser) -> None:
                         help="a token per patch of samples, or per channel (the original)")
     parser.add_argument("--loss", choices=("ce", "focal"), default="ce",
                         help="cross entropy, or focal loss (gamma 3, alpha inverse class frequency)")
+    parser.add_argument("--lr", type=float, default=1e-3, help="learning rate")
+    parser.add_argument("--optimizer", choices=("adam", "adamw"), default="adam",
+                        help="Adam (weight decay as L2 in the gradient, the original) or AdamW "
+                             "(decoupled weight decay)")
+    parser.add_argument("--weight-decay", type=float, default=0.0, help="weight decay")
+    parser.add_argument("--label-smoothing", type=float, default=0.0,
+                        help="label smoothing of the training cross entropy (0: none)")
+    parser.add_argument("--dropout", type=float, default=None,
+                        help="every dropout of the network (attention, ReLU, residual, "
+                             "embedding, output); default: the network's (0.1, output 0)")
+    parser.add_argument("--gain-jitter", type=float, default=0.0,
+                        help="training augmentation: per-window, per-channel gain 1 + N(0, x)")
+    parser.add_argument("--offset-jitter", type=float, default=0.0,
+                        help="training augmentation: per-window, per-channel offset of "
+                             "N(0, x) training sds")
+    parser.add_argument("--modality-dropout", type=float, default=0.15,
+                        help="training augmentation: probability that a window's modality is "
+                             "blanked (set to its training mean), as a failed sensor")
+    parser.add_argument("--average-best", type=int, default=1, metavar="N",
+                        help="final network of a fold: the mean weights of its N best epochs "
+                             "by the validation metric (1: the best epoch's)")
     parser.add_argument("--width", type=int, default=20,
                         help="model width (the original: 30; see docs/fit-apm.md for the cost)")
     parser.add_argument("--layers", type=int, default=1,
@@ -80,7 +103,7 @@ def _settings(args: argparse.Namespace):
     from husformer.cv import FitSettings, Hardware
     from mocas_tools.errors import InputError
 
-    for name in ("folds", "max_epochs", "batch_size", "num_nodes"):
+    for name in ("folds", "max_epochs", "batch_size", "num_nodes", "average_best"):
         if getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 1")
     if args.patience < 0:
@@ -92,11 +115,27 @@ def _settings(args: argparse.Namespace):
     for name in ("width", "layers"):
         if getattr(args, name) < 1:
             raise InputError(f"--{name} {getattr(args, name)}: must be >= 1")
+    if not args.lr > 0:
+        raise InputError(f"--lr {args.lr}: must be > 0")
+    for name in ("weight_decay", "gain_jitter", "offset_jitter"):
+        if getattr(args, name) < 0:
+            raise InputError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be >= 0")
+    for name in ("label_smoothing", "modality_dropout", "dropout"):
+        value = getattr(args, name)
+        if value is not None and not 0 <= value < 1:
+            raise InputError(f"--{name.replace('_', '-')} {value}: must be in [0, 1)")
     model = {"width": args.width, "layers": args.layers}
+    if args.dropout is not None:
+        model.update({key: args.dropout for key in DROPOUTS})
     settings = FitSettings(folds=args.folds, split=args.split, seed=args.seed,
                            max_epochs=args.max_epochs, patience=args.patience,
                            batch_size=args.batch_size, token_mode=args.token_mode,
-                           loss=args.loss, model=model, select_by=args.select_by)
+                           loss=args.loss, model=model, select_by=args.select_by, lr=args.lr,
+                           optimizer=args.optimizer, weight_decay=args.weight_decay,
+                           label_smoothing=args.label_smoothing, gain_jitter=args.gain_jitter,
+                           offset_jitter=args.offset_jitter,
+                           modality_dropout=args.modality_dropout,
+                           average_best=args.average_best)
     hardware = Hardware(accelerator=args.accelerator, devices=str(args.devices),
                         num_nodes=args.num_nodes, strategy=args.strategy, threads=args.threads,
                         jobs=args.jobs or _default_jobs(args.accelerator))
