@@ -114,7 +114,7 @@ class Hardware:
     # slower (0.16 s vs 2.4 s for batch 64 on 2 busy cores, measured here).
     # 0: the libraries' defaults. Use --jobs for more cores.
     threads: int = 1
-    jobs: int = 1  # folds trained at once, each in its own process (awac.commands.fit_apm)
+    jobs: int = 1  # folds trained at once, each in its own process (husformer.fit_apm)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
