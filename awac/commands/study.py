@@ -10,7 +10,6 @@ figures and report.md.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
@@ -19,7 +18,6 @@ from awac.cli import add_command
 STAGE = "study"
 # Bump when the simulation or numbers.json's meaning changes.
 STAGE_VERSION = 1
-SENSITIVITY_TEAMS = 400
 
 DESCRIPTION = """\
 Simulate the paper's team study: teams of two operators drawn from the
@@ -119,18 +117,16 @@ def load_confusion(path: Path):
 
 
 def run(args: argparse.Namespace) -> Path:
-    import pandas as pd
-
-    from awac.study.calibration import simulated_mocas_hpm
-    from awac.study.controllers import OracleController, PolicyController, load_team, team_model_from_hpm
+    from awac.study.controllers import OracleController, load_team, policy_controller
     from awac.study.operators import StudyParams
     from awac.study.power import power_analysis
     from awac.study.report import write_study
+    from awac.study.sensitivity import SENSITIVITY_TEAMS, sensitivity_runs
     from awac.study.run import MIN_TEAMS, simulate_study, study_entries, study_results
     from awac.study.tasks import TASK_NAMES, bounds_of
     from mocas_tools.artifacts import Artifact, build, plan, refuse_foreign_folder
     from mocas_tools.errors import InputError
-    from mocas_tools.progress import status, track
+    from mocas_tools.progress import status
 
     if args.teams < MIN_TEAMS:
         raise InputError(f"--teams {args.teams}: need at least {MIN_TEAMS} (the friendship test "
@@ -154,21 +150,7 @@ def run(args: argparse.Namespace) -> Path:
     bounds = bounds_of(params)
     inputs = {"hpm": team.hpm_fingerprint}
     if args.allocator is not None:
-        from allocator import load_policy
-
-        policy = load_policy(args.allocator)
-        if (policy.bounds.operators, policy.bounds.cameras, policy.bounds.min_cameras,
-                policy.bounds.max_cameras) != (bounds.operators, bounds.cameras, bounds.min_cameras,
-                                               bounds.max_cameras):
-            raise InputError(f"--allocator {args.allocator}: trained for {policy.bounds.operators} operators, "
-                             f"{policy.bounds.cameras} cameras ({policy.bounds.min_cameras}.."
-                             f"{policy.bounds.max_cameras} each); the study needs {bounds.operators}, "
-                             f"{bounds.cameras} ({bounds.min_cameras}..{bounds.max_cameras})")
-        controller = PolicyController(policy, team)
-        digest = hashlib.sha256()
-        for file_name in ("policy.json", "policy.pt"):
-            digest.update((Path(args.allocator) / file_name).read_bytes())
-        inputs["allocator"] = digest.hexdigest()[:12]
+        controller, inputs["allocator"] = policy_controller(args.allocator, team, bounds)
     else:
         controller = OracleController(team, bounds, max_moves=1 if args.planner == "one-step" else None)
     stage_params = {
@@ -210,25 +192,8 @@ def run(args: argparse.Namespace) -> Path:
         power = None
         if not args.no_power:
             power = power_analysis(params, controller, args.seed, args.power_teams, args.power_replicates)
-        sensitivity = None
-        if not args.no_sensitivity:
-            variants = {"as run": (params, controller)}
-            if args.allocator is None:
-                other = OracleController(team, bounds, max_moves=None if controller.name != "oracle" else 1)
-                variants[f"planner {other.name}"] = (params, other)
-                fitted = simulated_mocas_hpm(params, args.seed, team.hpm.alpha, team.hpm.beta)
-                variants["HPM fitted by hpm_fit on a simulated MOCAS session (22 operators x 9 trials)"] = (
-                    params, OracleController(team_model_from_hpm(fitted, "simulated-mocas"), bounds,
-                                             controller.max_moves))
-            perfect = params.replace(confusion=((1, 0, 0), (0, 1, 0), (0, 0, 1)), false_isa=0.0,
-                                     sensor_failure=0.0)
-            variants["perfect sensing (identity APM, honest ISA, no sensor failure)"] = (perfect, controller)
-            rows = {}
-            for variant in track(list(variants), "sensitivity runs"):
-                variant_params, variant_controller = variants[variant]
-                big = simulate_study(variant_params, variant_controller, SENSITIVITY_TEAMS, args.seed + 1)
-                rows[variant] = {"teams": len(big.normalised), **big.normalised.mean().to_dict()}
-            sensitivity = pd.DataFrame(rows).T.rename_axis("variant")
+        sensitivity = None if args.no_sensitivity else sensitivity_runs(
+            params, controller, team, bounds, args.seed, trained_policy=args.allocator is not None)
         writer.info.update(write_study(writer.folder, result, entries, power, sensitivity, description,
                                        results))
         writer.info["controller"] = controller.name

@@ -26,6 +26,7 @@ from allocator.allocations import AllocationBounds
 from allocator.baselines import greedy_allocation, oracle_allocation
 from allocator.team import TeamModel, load_team_model
 from hpm_fit import HumanPerformanceModel, SourceModel
+from mocas_tools.errors import InputError
 from mocas_tools.synthetic.model import make_participants, truth_summary
 from mocas_tools.synthetic.params import CohortParams
 
@@ -132,3 +133,28 @@ class PolicyController:
         if subjective is None:
             subjective = np.full(shape, self.team.hpm.subjective.mu)
         return np.asarray(self.policy.allocate(objective, subjective, np.asarray(current)), dtype=np.int64)
+
+
+def policy_controller(name_or_path, team: TeamModel, bounds: AllocationBounds
+                      ) -> tuple[PolicyController, str]:
+    """A trained allocator (a train-allocator folder or a zoo name) as the
+    study's AWAC, and a fingerprint of its weights and config for the study's
+    artifact. Refuses a policy trained for other bounds than the study's."""
+    import hashlib
+    import json
+
+    from allocator import load_policy
+
+    policy = load_policy(name_or_path)
+    trained = (policy.bounds.operators, policy.bounds.cameras, policy.bounds.min_cameras,
+               policy.bounds.max_cameras)
+    needed = (bounds.operators, bounds.cameras, bounds.min_cameras, bounds.max_cameras)
+    if trained != needed:
+        raise InputError(f"--allocator {name_or_path}: trained for {trained[0]} operators, "
+                         f"{trained[1]} cameras ({trained[2]}..{trained[3]} each); the study needs "
+                         f"{needed[0]}, {needed[1]} ({needed[2]}..{needed[3]})")
+    digest = hashlib.sha256(json.dumps(policy.config, sort_keys=True).encode())
+    for key, tensor in sorted(policy.network.state_dict().items()):
+        digest.update(key.encode())
+        digest.update(tensor.detach().contiguous().numpy().tobytes())
+    return PolicyController(policy, team), digest.hexdigest()[:12]
