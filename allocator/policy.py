@@ -93,6 +93,18 @@ class AllocatorPolicy:
         self.network.eval()
         self._torch = torch
 
+    def fingerprint(self) -> str:
+        """A hash of the config and weights: identifies the policy wherever it
+        was loaded from (an artifact folder or the zoo)."""
+        import hashlib
+        import json
+
+        digest = hashlib.sha256(json.dumps(self.config, sort_keys=True).encode())
+        for key, tensor in sorted(self.network.state_dict().items()):
+            digest.update(key.encode())
+            digest.update(tensor.detach().contiguous().numpy().tobytes())
+        return digest.hexdigest()[:12]
+
     @property
     def operators(self) -> int:
         return self.bounds.operators

@@ -278,3 +278,18 @@ def test_every_shipped_allocator_loads_by_name_and_allocates_feasibly(name):
     assert policy.bounds.is_feasible(cameras).all()
     entry = zoo.get_entry(name)
     assert entry["licence"] and entry["trained_on"] and "ppo_ratio_to_oracle" in entry["metrics"]
+
+
+def test_policy_fingerprint_is_the_same_by_name_and_by_path(tmp_path):
+    """The study and evaluate name a policy by its weights and config, so the
+    same policy must get the same fingerprint wherever it is loaded from."""
+    registry_entries = zoo.model_names("allocator")
+    if not registry_entries:
+        pytest.skip("no shipped allocator")
+    by_name = load_policy(registry_entries[0])
+    files = zoo.fetch(registry_entries[0], kind="allocator")
+    folder = tmp_path / "policy"
+    folder.mkdir()
+    for path in files.values():
+        (folder / path.name).write_bytes(path.read_bytes())
+    assert load_policy(folder).fingerprint() == by_name.fingerprint()

@@ -22,18 +22,18 @@ STAGE_VERSION = 1
 def register(subparsers, common: argparse.ArgumentParser) -> None:
     parser = add_command(subparsers, common, "evaluate", help="evaluate a trained allocator against the baselines",
                          run=run, description=DESCRIPTION)
-    parser.add_argument("--allocator", type=Path, required=True, help="a train-allocator artifact folder")
+    parser.add_argument("--allocator", required=True,
+                        help="a train-allocator artifact folder, or a zoo policy name (with --hpm)")
     parser.add_argument("--states", type=int, default=10_000, help="random initial states")
     parser.add_argument("--hpm", type=Path, default=None,
                         help="score against this HPM instead of the one the allocator was trained on")
 
 
 def run(args: argparse.Namespace) -> Path:
-    import hashlib
     import json
 
     from allocator.evaluate import evaluate_methods
-    from allocator.policy import POLICY_WEIGHTS, load_policy
+    from allocator.policy import load_policy
     from allocator.team import load_team_model
     from allocator.train import EVAL_FILE, HPM_COPY
     from mocas_tools.artifacts import build, plan
@@ -41,11 +41,16 @@ def run(args: argparse.Namespace) -> Path:
 
     if args.states < 2:
         raise InputError(f"--states {args.states}: need at least 2 states for the statistics")
+    folder = Path(args.allocator)
+    if not folder.is_dir() and args.hpm is None:
+        raise InputError(f"--allocator {args.allocator}: not a train-allocator folder; a zoo policy "
+                         "carries no HPM, so give the one to score against with --hpm")
     policy = load_policy(args.allocator)
-    manifest_path = args.allocator / "manifest.json"
-    allocator_fingerprint = (json.loads(manifest_path.read_text())["fingerprint"] if manifest_path.is_file()
-                             else hashlib.sha256((args.allocator / POLICY_WEIGHTS).read_bytes()).hexdigest()[:12])
-    hpm_path = args.hpm if args.hpm is not None else args.allocator / HPM_COPY
+    manifest_path = folder / "manifest.json"
+    # A train-allocator artifact is named by its own fingerprint; anything else by its weights.
+    allocator_fingerprint = (json.loads(manifest_path.read_text())["fingerprint"]
+                             if manifest_path.is_file() else policy.fingerprint())
+    hpm_path = args.hpm if args.hpm is not None else folder / HPM_COPY
     team = load_team_model(hpm_path)
     artifact = plan(Path(args.root) / "reports", "evaluate", STAGE, STAGE_VERSION,
                     {"states": args.states, "seed": args.seed},

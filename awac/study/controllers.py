@@ -140,9 +140,6 @@ def policy_controller(name_or_path, team: TeamModel, bounds: AllocationBounds
     """A trained allocator (a train-allocator folder or a zoo name) as the
     study's AWAC, and a fingerprint of its weights and config for the study's
     artifact. Refuses a policy trained for other bounds than the study's."""
-    import hashlib
-    import json
-
     from allocator import load_policy
 
     policy = load_policy(name_or_path)
@@ -153,8 +150,4 @@ def policy_controller(name_or_path, team: TeamModel, bounds: AllocationBounds
         raise InputError(f"--allocator {name_or_path}: trained for {trained[0]} operators, "
                          f"{trained[1]} cameras ({trained[2]}..{trained[3]} each); the study needs "
                          f"{needed[0]}, {needed[1]} ({needed[2]}..{needed[3]})")
-    digest = hashlib.sha256(json.dumps(policy.config, sort_keys=True).encode())
-    for key, tensor in sorted(policy.network.state_dict().items()):
-        digest.update(key.encode())
-        digest.update(tensor.detach().contiguous().numpy().tobytes())
-    return PolicyController(policy, team), digest.hexdigest()[:12]
+    return PolicyController(policy, team), policy.fingerprint()
