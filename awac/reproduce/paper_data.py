@@ -35,19 +35,6 @@ SUMMARY_FILE = "printed_summary.json"
 # Sec. V-D: "Group A consists of Teams 1, 7, 8, 9, and 10, those who know each other."
 FRIEND_TEAMS = (1, 7, 8, 9, 10)
 
-# Table I of the paper: which sessions each task used.
-TASK_SESSIONS = {
-    "A": "fixed workload",
-    "B": "fixed workload, approval session (AS)",
-    "C": "ISA session (IS), AS",
-    "D": "IS",
-    "E": "prediction session (PS), AS",
-    "F": "PS",
-    "G": "IS, PS, AS",
-    "H": "IS, PS",
-}
-
-
 def _data_file(name: str):
     return resources.files(DATA_PACKAGE).joinpath(name)
 
