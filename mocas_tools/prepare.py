@@ -1,4 +1,5 @@
-"""`prepare`: a recordings folder (bags + trials.csv) into the window dataset.
+"""`prepare`: a recordings folder (bags or per-session CSVs + trials.csv), or a
+Husformer windowed CSV, into the window dataset.
 
 The orchestration only: the trials table is validated here, each recording is
 read (`mocas_tools.sources`), decoded (`mocas_tools.decode`) and aligned and
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,7 +25,7 @@ import pandas as pd
 from mocas_tools.align import NS, OK, REASONS, align_trial, samples_per, series_clean
 from mocas_tools.decode import DecodeError, decode_topic
 from mocas_tools.errors import InputError
-from mocas_tools.spec import ModalitySpec, Spec
+from mocas_tools.spec import ModalitySpec, Spec, WindowedCsvSpec
 from mocas_tools.windows import LABELS, TRIALS_FILE, ModalityShape, write_windows
 
 STAGE = "prepare"
@@ -188,6 +190,28 @@ def _topic_values(payloads, modality: ModalitySpec, path: str) -> np.ndarray:
     return values[:, list(modality.elements)]
 
 
+def _read_csv_recording(job: RecordingJob):
+    """A CSV recording (docs/prepare.md, "Down-sampled CSV recordings")."""
+    from mocas_tools.sources.csv_source import read_csv_recording
+
+    wanted = [column for entry in job.spec["modalities"].values() for column in entry["topics"]]
+    return read_csv_recording(job.path, job.spec.get("time_column") or "timestamp",
+                              job.spec.get("time_unit") or "s", wanted)
+
+
+def _column_values(column: np.ndarray, modality: ModalitySpec, where: str) -> np.ndarray:
+    """The spec's elements of one CSV column (scalar: element 0), as (N, elements) float32."""
+    values = column.reshape(len(column), -1).astype(np.float32)
+    width = values.shape[1]
+    if modality.array_length is not None and width != modality.array_length:
+        raise InputError(f"{where}: wrong array length: rows hold {width} values, the spec's "
+                         f"modality '{modality.name}' expects {modality.array_length}")
+    if max(modality.elements) >= width:
+        raise InputError(f"{where}: wrong array length: rows hold {width} values, the spec "
+                         f"takes element {max(modality.elements)}")
+    return values[:, list(modality.elements)]
+
+
 def prepare_recording(job: RecordingJob) -> RecordingResult:
     """Read, decode, align and window one recording (runs in a worker process).
 
@@ -202,20 +226,32 @@ def prepare_recording(job: RecordingJob) -> RecordingResult:
                       for name, entry in job.spec["modalities"].items()]
         options = PrepareOptions(**job.options)
         topics = [topic for modality in modalities for topic in modality.topics]
-        recording = read_recording(job.path, topics)
-        result.messages = sum(len(p) for p in recording.values())
+        if Path(job.path).suffix.lower() == ".csv":
+            recording = _read_csv_recording(job)
+            result.messages = len(recording.time_ns)
+            present = recording.columns
+        else:
+            recording = read_recording(job.path, topics)
+            result.messages = sum(len(p) for p in recording.values())
+            present = recording
         for modality in modalities:
-            absent = [topic for topic in modality.topics if topic not in recording]
+            absent = [topic for topic in modality.topics if topic not in present]
             if absent:
                 result.missing_topics[modality.name] = absent[0]
                 continue
             target_rate = modality.rate_hz(options.rate_hz)
             per_topic = []
             for topic in modality.topics:
-                where = f"{job.path}: topic {topic}"
-                payloads = recording[topic]
-                values = _topic_values(payloads, modality, job.path)
-                times, values, duplicates = series_clean(payloads.log_time_ns, values, where)
+                if isinstance(recording, dict):
+                    where = f"{job.path}: topic {topic}"
+                    payloads = recording[topic]
+                    times = payloads.log_time_ns
+                    values = _topic_values(payloads, modality, job.path)
+                else:
+                    where = f"{job.path}: column {topic}"
+                    times = recording.time_ns
+                    values = _column_values(recording.columns[topic], modality, where)
+                times, values, duplicates = series_clean(times, values, where)
                 result.duplicates += duplicates
                 per_topic.append((topic, times, values))
             for trial in job.trials:
@@ -422,6 +458,9 @@ def prepare(source: Path | str, spec: Spec, options: PrepareOptions, root: Path 
     from mocas_tools.artifacts import build, plan
     from mocas_tools.progress import make_progress
 
+    if isinstance(spec, WindowedCsvSpec):
+        raise InputError(f"spec {spec.name}: a husformer-csv spec reads windowed CSVs; "
+                         "use prepare_windowed_csv")
     folder = Path(source)
     if not folder.is_dir():
         raise InputError(f"{folder}: recordings folder does not exist")
@@ -450,3 +489,204 @@ def _dataset_name(folder: Path) -> str:
 
     name = folder.resolve().name
     return (re.sub(r"-[0-9a-f]{12}$", "", name) or "recordings") + "-windows"
+
+
+# ---------------------------------------------------------------- windowed CSV
+#
+# The Husformer windowed CSV release: rows are windows already, so there is
+# nothing to decode, align or cut; prepare validates the rows and writes the
+# same window dataset. docs/prepare.md ("Windowed CSV") has the rules.
+
+PARTICIPANT_IN_NAME = re.compile(r"(?:^|[^A-Za-z0-9])P(\d+)(?![0-9])", re.IGNORECASE)
+UNKNOWN_INT = -1   # cameras / robot_speed not in the CSV (int32 columns cannot hold NaN)
+
+
+def windowed_csv_files(source: Path) -> list[Path]:
+    """The CSV itself, or every ``*.csv`` of a folder (in name order)."""
+    if source.is_file():
+        if source.suffix.lower() != ".csv":
+            raise InputError(f"{source}: the husformer-csv layout reads .csv files")
+        return [source]
+    if not source.is_dir():
+        raise InputError(f"{source}: CSV file or folder does not exist")
+    files = sorted(p for p in source.glob("*.csv") if p.is_file())
+    if not files:
+        raise InputError(f"{source}: folder holds no .csv file")
+    return files
+
+
+def _participant_from_name(path: Path) -> str | None:
+    match = PARTICIPANT_IN_NAME.search(path.stem)
+    return f"P{int(match[1]):02d}" if match else None
+
+
+def _label_runs(labels: np.ndarray) -> np.ndarray:
+    """Trial numbers 0, 1, ... for each run of consecutive equal labels."""
+    return np.concatenate([[0], np.cumsum(labels[1:] != labels[:-1])]).astype(np.int64)
+
+
+def _integer_meta(meta: pd.DataFrame, column: str, path: Path) -> np.ndarray:
+    values = meta[column]
+    numbers = pd.to_numeric(values, errors="coerce")
+    bad = numbers.isna() | (numbers != np.round(numbers))
+    if bad.any():
+        row = int(np.argmax(bad.to_numpy()))
+        raise InputError(f"{path}: row {row + 2}: column {column} must be an integer, "
+                         f"got {values.iloc[row]!r}")
+    return numbers.to_numpy().astype(np.int64)
+
+
+def read_windowed_file(path: Path, spec, participant_column: str
+                       ) -> tuple[pd.DataFrame, dict[str, np.ndarray], str]:
+    """One windowed CSV: window metadata, modality arrays, how participants were found."""
+    from mocas_tools.sources.csv_source import read_husformer_csv
+
+    meta, by_column = read_husformer_csv(path, spec.shapes(), spec.label_column)
+    arrays = {}
+    for modality in spec.modalities:
+        values = by_column[modality.column]
+        finite = np.isfinite(values).reshape(len(values), -1).all(axis=1)
+        if not finite.all():
+            row = int(np.argmin(finite))
+            raise InputError(f"{path}: row {row + 2}: column {modality.column}: "
+                             "non-finite value (NaN or inf)")
+        arrays[modality.name] = values
+    rows = len(meta)
+    if rows == 0:
+        raise InputError(f"{path}: no rows")
+    if participant_column in meta.columns:
+        column = meta[participant_column]
+        if pd.api.types.is_numeric_dtype(column) and np.all(np.isfinite(column)
+                                                            & (column == np.round(column))):
+            # Numbers were parsed as floats; participant 3 is "3", not "3.0".
+            column = column.astype(np.int64)
+        participants = column.astype(str).str.strip()
+        grouping = f"column {participant_column}"
+    else:
+        participant = _participant_from_name(path)
+        if participant is None:
+            raise InputError(f"{path}: no '{participant_column}' column and no P<number> in the "
+                             "file name: say whose windows these are (--participant-column, "
+                             "or one file per participant named e.g. P01.csv)")
+        participants = pd.Series([participant] * rows)
+        grouping = "file name"
+    bad = ~participants.str.fullmatch(r"[A-Za-z0-9_.\-]+")
+    if bad.any():
+        row = int(np.argmax(bad.to_numpy()))
+        raise InputError(f"{path}: row {row + 2}: participant {participants.iloc[row]!r} must be "
+                         "letters, digits, '_', '-' or '.' (it names a partition folder)")
+    labels = meta["label"].to_numpy(np.int8)
+    if spec.trial_column in meta.columns:
+        trials = _integer_meta(meta, spec.trial_column, path)
+    else:
+        # No trial column: MOCAS labels whole trials, and the release writes a
+        # trial's windows in order, so a run of one label is one trial.
+        trials = np.zeros(rows, dtype=np.int64)
+        for positions in pd.Series(range(rows)).groupby(participants.to_numpy()).indices.values():
+            trials[positions] = _label_runs(labels[positions])
+    out = pd.DataFrame({"participant": participants.to_numpy(), "trial": trials})
+    for column in ("cameras", "robot_speed"):
+        out[column] = (_integer_meta(meta, column, path) if column in meta.columns
+                       else np.full(rows, UNKNOWN_INT, dtype=np.int64))
+    out["label"] = labels
+    for column in ANSWER_COLUMNS:
+        out[column] = (pd.to_numeric(meta[column], errors="coerce").to_numpy(np.float64)
+                       if column in meta.columns else np.full(rows, np.nan))
+    out["source_row"] = np.arange(rows) + 2
+    out["source"] = path.name
+    return out, arrays, grouping
+
+
+def prepare_windowed(files: list[Path], spec, participant_column: str
+                     ) -> tuple[pd.DataFrame, dict[str, np.ndarray], pd.DataFrame, dict[str, Any]]:
+    """Every file's windows, checked; (window meta, arrays, trials table, info)."""
+    metas, parts, groupings = [], {m.name: [] for m in spec.modalities}, {}
+    for path in files:
+        meta, arrays, grouping = read_windowed_file(path, spec, participant_column)
+        metas.append(meta)
+        for name, array in arrays.items():
+            parts[name].append(array)
+        groupings[path.name] = grouping
+    meta = pd.concat(metas, ignore_index=True)
+    arrays = {name: np.concatenate(chunks) for name, chunks in parts.items()}
+    keys = ["participant", "trial"]
+    sources = meta.groupby(keys)["source"].nunique()
+    if (sources > 1).any():
+        participant, trial = sources[sources > 1].index[0]
+        files = sorted(set(meta.loc[(meta["participant"] == participant)
+                                    & (meta["trial"] == trial), "source"]))
+        raise InputError(f"participant {participant} trial {trial} appears in several files "
+                         f"({', '.join(files)})")
+    mixed = meta.groupby(keys)["label"].nunique()
+    if (mixed > 1).any():
+        participant, trial = mixed[mixed > 1].index[0]
+        first = meta[(meta.participant == participant) & (meta.trial == trial)]
+        raise InputError(f"{first['source'].iloc[0]}: participant {participant} trial {trial} "
+                         "has windows of several labels (a trial has one workload label)")
+    meta["window"] = meta.groupby(keys).cumcount().astype(np.int32)
+    # No clock in the release: window starts are relative to the trial's first window.
+    meta["t_start_ns"] = np.round(meta["window"].to_numpy() * spec.window_s * NS).astype(np.int64)
+    first = meta.groupby(keys, sort=True).first().reset_index()
+    trials = pd.DataFrame({
+        "participant": first["participant"], "trial": first["trial"],
+        "cameras": first["cameras"], "robot_speed": first["robot_speed"],
+        **{column: first[column] for column in ANSWER_COLUMNS},
+        "workload": first["label"].map(dict(enumerate(LABELS))),
+        "recording": first["source"],
+        "windows": meta.groupby(keys, sort=True).size().to_numpy(),
+    })
+    participants = sorted(set(meta["participant"]))
+    info = {
+        "layout": "husformer-csv",
+        "participant_grouping": groupings,
+        "participants": len(participants),
+        # One participant: a participant-grouped split has nothing to hold out.
+        "honest_splits": ["participant", "window"] if len(participants) > 1 else ["window"],
+        "recordings": len(files),
+    }
+    window_meta = meta.drop(columns=["source", "source_row"])
+    return window_meta, arrays, trials, info
+
+
+def prepare_windowed_csv(source: Path | str, spec, root: Path | str, force: bool = False,
+                         participant_column: str | None = None) -> Path:
+    """The stage for a windowed CSV or a folder of them: ``ROOT/datasets/<name>-windows-<fp>/``."""
+    from mocas_tools.artifacts import build, plan
+
+    source = Path(source)
+    files = windowed_csv_files(source)
+    participant_column = participant_column or spec.participant_column
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    name = re.sub(r"[^A-Za-z0-9_.\-]+", "_", source.stem if source.is_file() else
+                  source.resolve().name) or "csv"
+    artifact = plan(Path(root) / "datasets", f"{name}-windows", STAGE, STAGE_VERSION,
+                    {"spec": spec.to_json(), "participant_column": participant_column},
+                    {"csv": digest.hexdigest()[:12]})
+
+    def fill(writer) -> None:
+        meta, arrays, trials, extra = prepare_windowed(files, spec, participant_column)
+        shapes = {m.name: ModalityShape(m.channels, m.samples, m.rate_hz, list(m.channel_names))
+                  for m in spec.modalities}
+        write_windows(writer.folder, meta, arrays, shapes)
+        trials.to_parquet(writer.folder / TRIALS_FILE, index=False)
+        writer.info.update({
+            "modalities": {name: shape.to_json() for name, shape in shapes.items()},
+            "labels": list(LABELS),
+            "label_rule": "workload",
+            "window_s": spec.window_s,
+            "hop_s": spec.window_s,
+            "rate_hz": None,
+            "gap_tolerance_s": None,
+            "windows_kept": len(meta),
+            "windows_dropped": {name: 0 for name in REASONS.values()},
+            "messages_read": 0,
+            "messages_dropped": {"duplicate": 0},
+            "spec": spec.to_json(),
+            "bad_recordings": [],
+            "dropped_modalities": [],
+            **extra,
+        })
+
+    return build(artifact, fill, force=force)

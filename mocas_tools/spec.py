@@ -20,8 +20,12 @@ from mocas_tools.decode import EMPTY, FLOAT32
 from mocas_tools.errors import InputError
 
 ON_MISSING = ("fail", "drop")
-_MODALITY_KEYS = {"topic", "topics", "type", "elements", "array_length", "channel_names",
-                  "native_rate_hz", "target_rate_hz", "on_missing"}
+_MODALITY_KEYS = {"topic", "topics", "columns", "type", "elements", "array_length",
+                  "channel_names", "native_rate_hz", "target_rate_hz", "on_missing"}
+# A modality read from CSV recordings' columns rather than a bag's topics.
+CSV_COLUMNS = "csv/columns"
+# Seconds to nanoseconds for a CSV recording's time column.
+TIME_UNITS = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
 
 
 @dataclass(frozen=True)
@@ -49,13 +53,29 @@ class Spec:
     name: str
     description: str
     modalities: tuple[ModalitySpec, ...]
+    # CSV recordings only (docs/prepare.md, "Down-sampled CSV recordings"):
+    # the column holding each row's time and its unit. None = not given.
+    time_column: str | None = None
+    time_unit: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON values, for params and the manifest."""
-        return {"name": self.name, "description": self.description,
-                "modalities": {m.name: {key: list(value) if isinstance(value, tuple) else value
-                                        for key, value in asdict(m).items() if key != "name"}
-                               for m in self.modalities}}
+        document = {"name": self.name, "description": self.description,
+                    "modalities": {m.name: {key: list(value) if isinstance(value, tuple)
+                                            else value
+                                            for key, value in asdict(m).items() if key != "name"}
+                                   for m in self.modalities}}
+        # Only when given, so a bag spec's JSON (and so its datasets' fingerprints)
+        # is what it was before CSV recordings existed.
+        if self.time_column is not None:
+            document["time_column"] = self.time_column
+        if self.time_unit is not None:
+            document["time_unit"] = self.time_unit
+        return document
+
+    def csv_time(self) -> tuple[str, str]:
+        """(time column, unit) for CSV recordings: default ``timestamp`` in seconds."""
+        return self.time_column or "timestamp", self.time_unit or "s"
 
     def topics(self) -> list[str]:
         return [topic for modality in self.modalities for topic in modality.topics]
@@ -74,17 +94,30 @@ def _modality(where: str, name: str, table: dict[str, Any], defaults: dict[str, 
     if unknown:
         raise InputError(f"{where}: unknown key(s) {', '.join(unknown)} "
                          f"(known: {', '.join(sorted(_MODALITY_KEYS))})")
-    if ("topic" in table) == ("topics" in table):
-        raise InputError(f"{where}: give exactly one of 'topic' or 'topics'")
-    topics = (table["topic"],) if "topic" in table else tuple(table["topics"])
+    if sum(key in table for key in ("topic", "topics", "columns")) != 1:
+        raise InputError(f"{where}: give exactly one of 'topic', 'topics' (bags) or "
+                         "'columns' (CSV recordings)")
+    # CSV columns take the topics' place: each column is read like a topic
+    # whose messages are the CSV's rows.
+    topics = ((table["topic"],) if "topic" in table else
+              tuple(table["topics"] if "topics" in table else table["columns"]))
     if not topics or not all(isinstance(t, str) and t for t in topics):
         raise InputError(f"{where}: topics must be non-empty strings, got {list(topics)!r}")
-    type_name = table.get("type")
+    type_name = table.get("type", CSV_COLUMNS if "columns" in table else None)
+    if "columns" in table and type_name != CSV_COLUMNS:
+        raise InputError(f"{where}: a 'columns' modality has no message type "
+                         f"(omit 'type' or give {CSV_COLUMNS!r})")
     if not isinstance(type_name, str) or not type_name:
         raise InputError(f"{where}: 'type' (the ROS2 message type, e.g. {FLOAT32}) is required")
     if type_name == EMPTY:
         raise InputError(f"{where}: {EMPTY} carries no values; it cannot be a signal modality")
-    elements = table.get("elements", [0] if type_name == FLOAT32 else None)
+    default_elements = [0] if type_name == FLOAT32 else None
+    if type_name == CSV_COLUMNS:
+        # A scalar column is element 0; a list column with array_length, all of it.
+        length = table.get("array_length")
+        default_elements = (list(range(length)) if isinstance(length, int)
+                            and not isinstance(length, bool) and length > 0 else [0])
+    elements = table.get("elements", default_elements)
     if (not isinstance(elements, list) or not elements
             or not all(isinstance(e, int) and not isinstance(e, bool) and e >= 0 for e in elements)):
         raise InputError(f"{where}: 'elements' must be a non-empty list of array indices "
@@ -110,7 +143,108 @@ def _modality(where: str, name: str, table: dict[str, Any], defaults: dict[str, 
                         target, on_missing, array_length)
 
 
-def parse_spec(document: dict[str, Any], where: str) -> Spec:
+# ---------------------------------------------------------------- windowed CSV
+
+WINDOWED_LAYOUT = "husformer-csv"
+_WINDOWED_TOP_KEYS = {"name", "description", "layout", "window_s", "label_column",
+                      "participant_column", "trial_column", "modalities"}
+_WINDOWED_MODALITY_KEYS = {"column", "channels", "samples", "rate_hz", "channel_names"}
+
+
+@dataclass(frozen=True)
+class WindowedModality:
+    """One list column of a windowed CSV: channels x samples, channel-major."""
+
+    name: str
+    column: str
+    channels: int
+    samples: int
+    rate_hz: float
+    channel_names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class WindowedCsvSpec:
+    """A spec for CSVs whose rows are already windows (``layout = "husformer-csv"``)."""
+
+    name: str
+    description: str
+    window_s: float
+    label_column: str
+    participant_column: str
+    trial_column: str
+    modalities: tuple[WindowedModality, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "description": self.description, "layout": WINDOWED_LAYOUT,
+                "window_s": self.window_s, "label_column": self.label_column,
+                "participant_column": self.participant_column, "trial_column": self.trial_column,
+                "modalities": {m.name: {key: list(value) if isinstance(value, tuple) else value
+                                        for key, value in asdict(m).items() if key != "name"}
+                               for m in self.modalities}}
+
+    def shapes(self) -> dict[str, tuple[int, int]]:
+        """CSV column -> (channels, samples), as `read_husformer_csv` takes it."""
+        return {m.column: (m.channels, m.samples) for m in self.modalities}
+
+
+def _positive_int(where: str, key: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise InputError(f"{where}: '{key}' must be a positive integer, got {value!r}")
+    return value
+
+
+def _column_name(where: str, key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise InputError(f"{where}: '{key}' must be a non-empty column name, got {value!r}")
+    return value
+
+
+def parse_windowed_spec(document: dict[str, Any], where: str) -> WindowedCsvSpec:
+    unknown = sorted(set(document) - _WINDOWED_TOP_KEYS)
+    if unknown:
+        raise InputError(f"{where}: unknown key(s) {', '.join(unknown)} "
+                         f"(known: {', '.join(sorted(_WINDOWED_TOP_KEYS))})")
+    window_s = _positive_number(where, "window_s", document.get("window_s", 1.0))
+    tables = document.get("modalities")
+    if not isinstance(tables, dict) or not tables:
+        raise InputError(f"{where}: no [modalities.<name>] tables")
+    parsed, columns = [], {}
+    for name, table in tables.items():
+        here = f"{where}: modality '{name}'"
+        unknown = sorted(set(table) - _WINDOWED_MODALITY_KEYS)
+        if unknown:
+            raise InputError(f"{here}: unknown key(s) {', '.join(unknown)} "
+                             f"(known: {', '.join(sorted(_WINDOWED_MODALITY_KEYS))})")
+        column = _column_name(here, "column", table.get("column", name))
+        if column in columns:
+            raise InputError(f"{where}: column {column} is used by both '{columns[column]}' "
+                             f"and '{name}'")
+        columns[column] = name
+        channels = _positive_int(here, "channels", table.get("channels"))
+        samples = _positive_int(here, "samples", table.get("samples"))
+        # Absent: the samples span the window (e.g. 128 samples in 1 s = 128 Hz).
+        rate = _positive_number(here, "rate_hz", table.get("rate_hz", samples / window_s))
+        names = tuple(table.get("channel_names") or [f"{name}_{i}" for i in range(channels)])
+        if len(names) != channels:
+            raise InputError(f"{here}: {len(names)} channel_names for {channels} channels")
+        parsed.append(WindowedModality(name, column, channels, samples, rate, names))
+    return WindowedCsvSpec(
+        str(document.get("name", Path(where).stem)), str(document.get("description", "")),
+        window_s, _column_name(where, "label_column", document.get("label_column", "label")),
+        _column_name(where, "participant_column",
+                     document.get("participant_column", "participant")),
+        _column_name(where, "trial_column", document.get("trial_column", "trial")),
+        tuple(parsed))
+
+
+def parse_spec(document: dict[str, Any], where: str) -> Spec | WindowedCsvSpec:
+    layout = document.get("layout")
+    if layout == WINDOWED_LAYOUT:
+        return parse_windowed_spec(document, where)
+    if layout is not None:
+        raise InputError(f"{where}: layout {layout!r}: must be {WINDOWED_LAYOUT!r} "
+                         "(or absent, for bags)")
     modalities = document.get("modalities")
     if not isinstance(modalities, dict) or not modalities:
         raise InputError(f"{where}: no [modalities.<name>] tables")
@@ -123,11 +257,19 @@ def parse_spec(document: dict[str, Any], where: str) -> Spec:
                 raise InputError(f"{where}: topic {topic} is used by both '{seen[topic]}' "
                                  f"and '{modality.name}'")
             seen[topic] = modality.name
+    time_column = document.get("time_column")
+    if time_column is not None and (not isinstance(time_column, str) or not time_column):
+        raise InputError(f"{where}: 'time_column' must be a non-empty column name, "
+                         f"got {time_column!r}")
+    time_unit = document.get("time_unit")
+    if time_unit is not None and time_unit not in TIME_UNITS:
+        raise InputError(f"{where}: 'time_unit' must be one of {', '.join(TIME_UNITS)}, "
+                         f"got {time_unit!r}")
     return Spec(str(document.get("name", Path(where).stem)), str(document.get("description", "")),
-                parsed)
+                parsed, time_column, time_unit)
 
 
-def load_spec(name_or_path: str | Path) -> Spec:
+def load_spec(name_or_path: str | Path) -> Spec | WindowedCsvSpec:
     """A shipped spec by name (``mocas``) or a TOML file."""
     text_name = str(name_or_path)
     if not text_name.endswith(".toml") and "/" not in text_name:

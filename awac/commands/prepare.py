@@ -12,14 +12,18 @@ Read a recordings folder (ROS2 .mcap or .db3 bags and trials.csv), decode the
 spec's topics, resample each modality to its target rate, cut every trial into
 windows and write ROOT/datasets/<name>-<fingerprint>/ (hive-partitioned Parquet,
 trials.parquet, manifest.json). Windows with a gap longer than the tolerance or
-with NaN/inf are dropped and counted. See docs/prepare.md."""
+with NaN/inf are dropped and counted. With --spec husformer_csv (or a spec with
+layout = "husformer-csv") SRC is a Husformer windowed CSV or a folder of them:
+its rows are validated and written as the same window dataset. See
+docs/prepare.md."""
 
 
 def register(subparsers, common: argparse.ArgumentParser) -> None:
     parser = add_command(subparsers, common, "prepare",
                          "recordings (MCAP / db3 bags) into Parquet windows", run, DESCRIPTION)
     parser.add_argument("source", type=Path, metavar="SRC",
-                        help="recordings folder: bags plus trials.csv")
+                        help="recordings folder (bags plus trials.csv), or with a husformer-csv "
+                             "spec a windowed CSV file or folder of them")
     parser.add_argument("--spec", default="mocas",
                         help="modality spec: a shipped name (mocas) or a .toml file")
     parser.add_argument("--window-s", type=float, default=1.0, help="window length in seconds")
@@ -36,14 +40,27 @@ def register(subparsers, common: argparse.ArgumentParser) -> None:
                         help="recordings processed in parallel (processes)")
     parser.add_argument("--skip-bad", action="store_true",
                         help="list bad recordings in the manifest and prepare the rest")
+    parser.add_argument("--participant-column", default=None,
+                        help="windowed CSV (--spec husformer_csv): the column naming each "
+                             "window's participant (default: the spec's; absent from the CSV: "
+                             "P<number> in the file name)")
 
 
 def run(args: argparse.Namespace) -> Path:
-    from mocas_tools.prepare import PrepareOptions, prepare
-    from mocas_tools.spec import load_spec
+    from mocas_tools.errors import InputError
+    from mocas_tools.prepare import PrepareOptions, prepare, prepare_windowed_csv
+    from mocas_tools.spec import WindowedCsvSpec, load_spec
 
+    spec = load_spec(args.spec)
+    if isinstance(spec, WindowedCsvSpec):
+        # Rows are windows already: the window, rate and label options do not apply.
+        return prepare_windowed_csv(args.source, spec, args.root, force=args.force,
+                                    participant_column=args.participant_column)
+    if args.participant_column is not None:
+        raise InputError(f"--participant-column: only for a windowed CSV spec (husformer_csv); "
+                         f"spec {spec.name} reads recordings whose trials.csv names participants")
     options = PrepareOptions(window_s=args.window_s, hop_s=args.hop_s, rate_hz=args.rate,
                              label_rule=args.label_rule, gap_tolerance_s=args.gap_tolerance_s,
                              skip_bad=args.skip_bad)
-    return prepare(args.source, load_spec(args.spec), options, args.root,
+    return prepare(args.source, spec, options, args.root,
                    workers=args.workers, force=args.force)

@@ -18,7 +18,7 @@ These readers know nothing of windows' meaning or of the modality spec.
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,6 +75,13 @@ def parse_list_cells(cells: pd.Series, where: str) -> np.ndarray:
     try:
         values = np.array(",".join(flat_cells).split(","), dtype=np.float32)
     except ValueError as err:
+        # Only on failure: find the first bad cell, so the message names its row.
+        for row, cell in enumerate(flat_cells):
+            try:
+                np.array(cell.split(","), dtype=np.float32)
+            except ValueError:
+                raise InputError(f"{where}: row {row + 2}: list cell {cells.iloc[row][:60]!r} "
+                                 "holds a non-number") from err
         raise InputError(f"{where}: a list cell holds a non-number ({err})") from err
     return values.reshape(len(cells), width)
 
@@ -88,19 +95,96 @@ def _numbers(cells: pd.Series, where: str) -> np.ndarray:
     return numbers.to_numpy(dtype=np.float64)
 
 
+_UNIT_NS = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
+_DECIMAL = re.compile(r"(?P<sign>[-+]?)(?P<whole>\d*)(?:\.(?P<fraction>\d*))?")
+
+
+def parse_time_ns(cells: pd.Series, unit: str, where: str) -> np.ndarray:
+    """Decimal time text in ``unit`` as exact int64 nanoseconds.
+
+    Parsed digit by digit rather than through float64: epoch seconds
+    (~1.7e9 s) times 1e9 need 61 bits, so a float loses up to ~100 ns and two
+    recordings of the same instants would disagree.
+    """
+    scale = _UNIT_NS[unit]
+    digits = len(str(scale)) - 1
+    stripped = cells.str.strip()
+    parts = stripped.str.extract(_DECIMAL.pattern, expand=True)
+    matched = stripped.str.fullmatch(_DECIMAL.pattern) & stripped.str.contains(r"\d")
+    if not matched.all():
+        row = int(np.argmax(~matched.to_numpy()))
+        raise InputError(f"{where}: row {row + 2}: time {cells.iloc[row]!r} is not a decimal "
+                         f"number of {unit}")
+    whole_text = parts["whole"].fillna("").str.lstrip("0").replace("", "0")
+    # Equal-length digit strings compare as their numbers.
+    too_big = (whole_text.str.len() > 19) | ((whole_text.str.len() == 19)
+                                             & (whole_text > str(np.iinfo(np.int64).max)))
+    if not too_big.any():
+        whole = whole_text.astype(np.int64).to_numpy()
+        too_big = pd.Series(whole > (np.iinfo(np.int64).max // scale) - 1)
+    if too_big.any():
+        row = int(np.argmax(too_big.to_numpy()))
+        raise InputError(f"{where}: row {row + 2}: time {cells.iloc[row]!r} {unit} does not fit "
+                         "64-bit nanoseconds")
+    fraction = parts["fraction"].fillna("")
+    if (fraction.str.len() > digits).any() and (
+            fraction.str[digits:].str.strip("0") != "").any():
+        row = int(np.argmax((fraction.str[digits:].str.strip("0") != "").to_numpy()))
+        raise InputError(f"{where}: row {row + 2}: time {cells.iloc[row]!r} is finer than 1 ns")
+    fraction_ns = fraction.str[:digits].str.ljust(digits, "0").replace("", "0")
+    fraction_ns = fraction_ns.astype(np.int64).to_numpy() if digits else np.zeros(len(cells),
+                                                                                   np.int64)
+    sign = np.where(parts["sign"].fillna("").to_numpy() == "-", -1, 1)
+    return sign * (whole * scale + fraction_ns)
+
+
+@dataclass
+class CsvRecording:
+    """One CSV recording: exact row times and every other column as float arrays."""
+
+    time_ns: np.ndarray                 # (N,) int64
+    columns: dict[str, np.ndarray]      # (N,) for scalar columns, (N, L) for list columns
+
+
+def _signal_columns(frame: pd.DataFrame, path: Path, skip: str | None = None,
+                    wanted: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+    wanted = None if wanted is None else set(wanted)
+    columns = {}
+    for name in frame.columns:
+        if name == skip or (wanted is not None and name not in wanted):
+            continue
+        where = f"{path}: column {name}"
+        cells = frame[name]
+        columns[name] = (parse_list_cells(cells, where) if _is_list_column(cells)
+                         else _numbers(cells, where))
+    return columns
+
+
+def read_csv_recording(path: Path | str, time_column: str = "timestamp",
+                       time_unit: str = "s", columns: Iterable[str] | None = None
+                       ) -> CsvRecording:
+    """A CSV whose rows are samples: ``time_column`` (decimal ``time_unit``) plus signals.
+
+    ``columns``: parse only these (absent ones are simply not returned); None: all.
+    """
+    path = Path(path)
+    if time_unit not in _UNIT_NS:
+        raise InputError(f"time unit {time_unit!r}: must be one of {', '.join(_UNIT_NS)}")
+    frame = _read_csv(path)
+    if time_column not in frame.columns:
+        raise InputError(f"{path}: no time column '{time_column}' (columns: "
+                         f"{', '.join(frame.columns)}; the spec's time_column names it)")
+    time_ns = parse_time_ns(frame[time_column], time_unit, f"{path}: column {time_column}")
+    return CsvRecording(time_ns, _signal_columns(frame, path, skip=time_column, wanted=columns))
+
+
 def read_downsampled_csv(path: Path | str) -> DownsampledSession:
     """One session of the down-sampled release, condition from its file name."""
     path = Path(path)
     match = SESSION_NAME.fullmatch(path.name)
     if match is None:
         raise InputError(f"{path}: name does not follow P{{p}}_cam_{{c}}_speed_{{s}}.csv")
-    frame = _read_csv(path)
-    columns = {}
-    for name in frame.columns:
-        where = f"{path}: column {name}"
-        cells = frame[name]
-        columns[name] = (parse_list_cells(cells, where) if _is_list_column(cells)
-                         else _numbers(cells, where))
+    columns = _signal_columns(_read_csv(path), path)
     return DownsampledSession(f"P{int(match['participant']):02d}", int(match["cameras"]),
                               int(match["speed"]), columns)
 
@@ -130,6 +214,10 @@ def read_husformer_csv(path: Path | str, shapes: Mapping[str, tuple[int, int]] |
             continue
         where = f"{path}: column {name}"
         cells = frame[name]
+        if name in (shapes or {}) and not _is_list_column(cells):
+            row = int(np.argmax(~cells.str.strip().str.startswith("[").to_numpy()))
+            raise InputError(f"{where}: row {row + 2}: cell {cells.iloc[row][:60]!r} is not a "
+                             'list written as "[a, b, ...]"')
         if not _is_list_column(cells):
             meta[name] = _numbers(cells, where) if not cells.str.match(r"^[A-Za-z]").any() else cells
             continue
@@ -137,9 +225,31 @@ def read_husformer_csv(path: Path | str, shapes: Mapping[str, tuple[int, int]] |
         channels, samples = (shapes or {}).get(name, (1, values.shape[1]))
         if channels * samples != values.shape[1]:
             raise InputError(f"{where}: {values.shape[1]} values per row, expected "
-                             f"{channels} x {samples}")
+                             f"{channels} x {samples} (wrong length from row 2)")
         arrays[name] = values.reshape(len(values), channels, samples)
     missing = sorted(set(shapes or {}) - set(arrays))
     if missing:
         raise InputError(f"{path}: no list column(s) {', '.join(missing)}")
     return pd.DataFrame(meta), arrays
+
+
+def write_husformer_csv(path: Path | str, arrays: Mapping[str, np.ndarray], labels,
+                        columns: Mapping[str, object] | None = None,
+                        label_column: str = "label") -> Path:
+    """Write windows in the Husformer layout (the inverse of `read_husformer_csv`).
+
+    ``arrays``: column -> (N, C, T), each row written flattened channel-major as
+    ``"[a, b, ...]"``; ``labels``: N ints 0/1/2 (written low/medium/high) or
+    strings; ``columns``: other columns written as given. For test fixtures
+    and for users converting their own windows.
+    """
+    path = Path(path)
+    labels = [LABELS[int(v)] if not isinstance(v, str) else v for v in labels]
+    frame = pd.DataFrame(dict(columns or {}))
+    for name, array in arrays.items():
+        flat = np.asarray(array, dtype=np.float32).reshape(len(array), -1)
+        # repr of a float32 round-trips exactly through float32 parsing.
+        frame[name] = ["[" + ", ".join(repr(float(v)) for v in row) + "]" for row in flat]
+    frame[label_column] = labels
+    frame.to_csv(path, index=False)
+    return path
