@@ -29,12 +29,24 @@ SOURCES = ("objective", "subjective")
 @dataclass(frozen=True)
 class TeamModel:
     hpm: Any  # hpm_fit.HumanPerformanceModel
-    objective_per_camera: float
-    subjective_per_camera: float
-    objective_range: tuple[float, float]
-    subjective_range: tuple[float, float]
     hpm_path: str
     hpm_fingerprint: str
+
+    @property
+    def objective_per_camera(self) -> float:
+        return float(self.hpm.objective.cwl_per_camera)
+
+    @property
+    def subjective_per_camera(self) -> float:
+        return float(self.hpm.subjective.cwl_per_camera)
+
+    @property
+    def objective_range(self) -> tuple[float, float]:
+        return tuple(float(value) for value in self.hpm.objective.cwl_range)
+
+    @property
+    def subjective_range(self) -> tuple[float, float]:
+        return tuple(float(value) for value in self.hpm.subjective.cwl_range)
 
     def operator_performance(self, objective_cwl: np.ndarray, subjective_cwl: np.ndarray) -> np.ndarray:
         """P_h per operator, elementwise (hpm_fit broadcasts)."""
@@ -46,10 +58,9 @@ class TeamModel:
 
     def next_cwl(self, objective_cwl: np.ndarray, subjective_cwl: np.ndarray,
                  current: np.ndarray, proposed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """S' = S + k * (proposed - current), per source."""
+        """S' = S + k * (proposed - current), per source (the HPM's Eq. 3)."""
         delta_cameras = np.asarray(proposed, dtype=np.float64) - np.asarray(current, dtype=np.float64)
-        return (objective_cwl + self.objective_per_camera * delta_cameras,
-                subjective_cwl + self.subjective_per_camera * delta_cameras)
+        return self.hpm.next_state(objective_cwl, subjective_cwl, delta_cameras)
 
     def performance_by_count(self, objective_cwl: np.ndarray, subjective_cwl: np.ndarray,
                              current: np.ndarray, bounds: AllocationBounds) -> np.ndarray:
@@ -98,18 +109,9 @@ def load_team_model(path: Path | str) -> TeamModel:
         raise InputError(f"{hpm_file}: {err}") if str(hpm_file) not in str(err) else err
     except (OSError, UnicodeDecodeError, KeyError, TypeError, ValueError) as err:
         raise InputError(f"{hpm_file}: not a loadable hpm.json ({type(err).__name__}: {err})") from err
-    # docs/interfaces.md: slope_rule "unit" is the paper's assumption, k = 1 per camera.
-    unit_slope = hpm.slope_rule == "unit"
-    slopes, ranges = {}, {}
     for source in SOURCES:
-        model = hpm.sources[source]
-        slopes[source] = 1.0 if unit_slope else float(model.cwl_per_camera)
-        low, high = (float(value) for value in model.cwl_range)
+        low, high = (float(value) for value in hpm.sources[source].cwl_range)
         if not low < high:
-            raise InputError(f"{hpm_file}: sources.{source}.cwl_range {list(model.cwl_range)} is "
+            raise InputError(f"{hpm_file}: sources.{source}.cwl_range {[low, high]} is "
                              "empty; initial states need low < high")
-        ranges[source] = (low, high)
-    return TeamModel(hpm=hpm, objective_per_camera=slopes["objective"],
-                     subjective_per_camera=slopes["subjective"],
-                     objective_range=ranges["objective"], subjective_range=ranges["subjective"],
-                     hpm_path=str(hpm_file), hpm_fingerprint=hpm_fingerprint)
+    return TeamModel(hpm=hpm, hpm_path=str(hpm_file), hpm_fingerprint=hpm_fingerprint)

@@ -15,6 +15,7 @@ loop over operators or candidates anywhere on the evaluation path.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -159,6 +160,14 @@ class HumanPerformanceModel:
             raise InputError("HPM weights alpha and beta are both 0: performance would be 0 everywhere")
         if self.slope_rule not in SLOPE_RULES:
             raise InputError(f"HPM slope_rule={self.slope_rule!r}: expected one of {SLOPE_RULES}")
+        if self.slope_rule == "unit":
+            # The paper's assumption, one CWL unit per camera on both scales, holds
+            # whatever slope a (hand-written) file carries: every user of the model
+            # then sees the same dynamics.
+            for name in ("objective", "subjective"):
+                unit = dataclasses.replace(getattr(self, name), cwl_per_camera=1.0,
+                                           cwl_per_camera_ci=(1.0, 1.0))
+                object.__setattr__(self, name, unit)  # frozen: set once, while being built
 
     @property
     def sources(self) -> dict[str, SourceModel]:

@@ -478,3 +478,21 @@ def test_subjective_peak_recovers_the_tiny_cohorts_optimum(tmp_path):
     true_mu = truth["subjective"]["mu"]           # the latent optimum on the ISA scale
     assert subjective["mu_ci"][0] <= true_mu <= subjective["mu_ci"][1]
     assert abs(subjective["mu"] - true_mu) < 0.5  # of the ISA's 4 units
+
+
+def test_unit_slope_rule_in_a_file_overrides_its_slopes_for_every_user(tmp_path):
+    """A hand-written hpm.json may say slope_rule "unit" yet carry fitted slopes:
+    the model applies the rule once, so the HPM and the allocator agree."""
+    from allocator.team import load_team_model
+
+    document = json.loads(FIXTURE.read_text())
+    document["slope_rule"] = "unit"
+    assert document["sources"]["objective"]["cwl_per_camera"] != 1.0
+    path = tmp_path / "hpm.json"
+    path.write_text(json.dumps(document))
+    model = HumanPerformanceModel.from_json(path)
+    assert model.next_state(0.5, -1.0, 2) == (2.5, 1.0)
+    team = load_team_model(path)
+    assert team.objective_per_camera == team.subjective_per_camera == 1.0
+    objective, subjective = team.next_cwl(np.array([0.5]), np.array([-1.0]), np.array([3]), np.array([5]))
+    assert (objective[0], subjective[0]) == (2.5, 1.0)

@@ -65,10 +65,7 @@ def truth_hpm(cohort: CohortParams, alpha: float = 0.5, beta: float = 0.5) -> Hu
 
 def team_model_from_hpm(hpm: HumanPerformanceModel, name: str = "synthetic-truth") -> TeamModel:
     """The allocator's TeamModel around an in-memory HPM (load_team_model reads a file)."""
-    return TeamModel(hpm=hpm, objective_per_camera=hpm.objective.cwl_per_camera,
-                     subjective_per_camera=hpm.subjective.cwl_per_camera,
-                     objective_range=hpm.objective.cwl_range, subjective_range=hpm.subjective.cwl_range,
-                     hpm_path=name, hpm_fingerprint=name)
+    return TeamModel(hpm=hpm, hpm_path=name, hpm_fingerprint=name)
 
 
 def load_team(hpm_path: Path | str | None, cohort: CohortParams, alpha: float | None,
