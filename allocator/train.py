@@ -12,11 +12,9 @@ from __future__ import annotations
 import csv
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from allocator.allocations import AllocationBounds
 from allocator.baselines import oracle_allocation
@@ -27,6 +25,7 @@ from allocator.networks import ACTIVATIONS, ACTORS
 from allocator.team import TeamModel, allocation_value
 from mocas_tools.errors import InputError
 from mocas_tools.progress import make_progress
+from mocas_tools.settings import check_settings, setting
 
 CURVE_FILE = "training_curve.csv"
 CURVE_COLUMNS = ("timesteps", "ratio_to_oracle", "wall_s", "cpu_s")
@@ -39,35 +38,31 @@ ALGORITHMS = {"ppo": "PPO", "a2c": "A2C"}
 ALGORITHM_DEFAULTS = {"a2c": {"n_steps": 16, "learning_rate": 1e-3}}
 
 
-def _option(help: str, **extra: Any) -> dict[str, Any]:
-    """Field metadata: the field is a train-allocator option with this help."""
-    return {"help": help, **extra}
-
-
 @dataclass
 class TrainConfig:
-    """Everything that shapes a trained allocator. Fields with "help" metadata
-    are train-allocator options (the CLI is derived from them)."""
+    """Everything that shapes a trained allocator. Fields declared with
+    `mocas_tools.settings.setting` are train-allocator options (the CLI is
+    derived from them by awac.cli.add_settings_options)."""
 
-    operators: int = field(default=2, metadata=_option("human operators n"))
-    cameras: int = field(default=6, metadata=_option("cameras W shared by the team"))
-    min_cameras: int = field(default=1, metadata=_option("fewest cameras per operator"))
-    max_cameras: int = field(default=5, metadata=_option("most cameras per operator"))
-    reward: str = field(default="dense", metadata=_option(
-        "dense: the change in P_team; sparse: the paper's 0.33 when P_team rises", choices=REWARDS))
-    algorithm: str = field(default="ppo", metadata=_option(
-        "stable-baselines3 algorithm", choices=tuple(ALGORITHMS), flag="--algo"))
-    codec: str = field(default="scores", metadata=_option(
-        "action codec: index (one action per feasible allocation) or scores (per-operator "
-        "scores decoded by the knapsack programme)", choices=tuple(CODECS)))
-    actor: str = field(default="per-operator", metadata=_option(
-        "actor network: per-operator (one MLP shared by the operators; scores codec only) or "
-        "mlp (the whole observation; the default with --codec index)", choices=ACTORS))
+    operators: int = setting(2, "human operators n", minimum=1)
+    cameras: int = setting(6, "cameras W shared by the team", minimum=1)
+    min_cameras: int = setting(1, "fewest cameras per operator", minimum=0)
+    max_cameras: int = setting(5, "most cameras per operator", minimum=1)
+    reward: str = setting("dense", "dense: the change in P_team; sparse: the paper's 0.33 when "
+                          "P_team rises", choices=REWARDS)
+    algorithm: str = setting("ppo", "stable-baselines3 algorithm", choices=tuple(ALGORITHMS),
+                             flag="algo")
+    codec: str = setting("scores", "action codec: index (one action per feasible allocation) or "
+                         "scores (per-operator scores decoded by the knapsack programme)",
+                         choices=tuple(CODECS))
+    actor: str = setting("per-operator", "actor network: per-operator (one MLP shared by the "
+                         "operators; scores codec only) or mlp (the whole observation; the "
+                         "default with --codec index)", choices=ACTORS)
     max_sets: int = 3
-    transition_noise_sd: float = field(default=0.0, metadata=_option(
-        "sd of Gaussian noise added to CWL transitions", flag="--noise-sd"))
-    timesteps: int = field(default=100_000, metadata=_option("environment steps of training"))
-    n_envs: int = field(default=8, metadata=_option("vectorised environments"))
+    transition_noise_sd: float = setting(0.0, "sd of Gaussian noise added to CWL transitions",
+                                         minimum=0, flag="noise-sd")
+    timesteps: int = setting(100_000, "environment steps of training", minimum=1)
+    n_envs: int = setting(8, "vectorised environments", minimum=1)
     seed: int = 0
     learning_rate: float = 3e-3
     learning_rate_final: float = 1e-4
@@ -87,11 +82,9 @@ class TrainConfig:
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
-        for name, allowed in (("reward", REWARDS), ("algorithm", tuple(ALGORITHMS)),
-                              ("codec", tuple(CODECS)), ("actor", ACTORS),
-                              ("activation", ACTIVATIONS)):
-            if getattr(self, name) not in allowed:
-                raise InputError(f"{name}={getattr(self, name)!r}: choose one of {', '.join(allowed)}")
+        check_settings(self, "TrainConfig")
+        if self.activation not in ACTIVATIONS:
+            raise InputError(f"activation={self.activation!r}: choose one of {', '.join(ACTIVATIONS)}")
         if self.actor == "per-operator" and self.codec != "scores":
             raise InputError(f"actor=per-operator outputs scores per operator; it needs codec=scores, "
                              f"not {self.codec!r}")
@@ -109,11 +102,6 @@ class TrainConfig:
         return cls(operators=operators, cameras=cameras, min_cameras=min_cameras,
                    max_cameras=max_cameras, **{**team_defaults(bounds),
                                                **ALGORITHM_DEFAULTS.get(algorithm, {}), **overrides})
-
-    @staticmethod
-    def options() -> list[Any]:
-        """The fields that are train-allocator options."""
-        return [spec for spec in fields(TrainConfig) if "help" in spec.metadata]
 
     def bounds(self) -> AllocationBounds:
         return AllocationBounds(self.operators, self.cameras, self.min_cameras, self.max_cameras)

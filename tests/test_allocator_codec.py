@@ -282,7 +282,7 @@ def test_defaults_depend_on_the_team_size_and_bad_combinations_are_refused():
     assert (TrainConfig.for_team(algorithm="a2c").n_steps, TrainConfig.for_team().n_steps) == (16, 256)
     with pytest.raises(InputError, match="needs codec=scores"):
         TrainConfig(codec="index", actor="per-operator")
-    with pytest.raises(InputError, match="algorithm='dqn'"):
+    with pytest.raises(InputError, match="algorithm 'dqn': expected one of ppo, a2c"):
         TrainConfig(algorithm="dqn")
 
 

@@ -1,7 +1,7 @@
 """`awac train-allocator`: a stable-baselines3 allocator on the HPM-driven environment.
 
-Its options are TrainConfig's fields that carry help (allocator.train); each
-defaults to TrainConfig.for_team's value for the team size given."""
+Its options are TrainConfig's settings (allocator.train); each defaults to
+TrainConfig.for_team's value for the team size given."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from awac.cli import add_command
+from awac.cli import add_command, add_settings_options, option_errors, settings_values
 
 DESCRIPTION = """\
 Train the affective workload allocator: stable-baselines3 PPO (or --algo a2c) on
@@ -34,21 +34,13 @@ BY_TEAM_SIZE = "by team size"
 def register(subparsers, common: argparse.ArgumentParser) -> None:
     from allocator.train import TrainConfig, team_defaults
 
-    defaults = TrainConfig()
-    sized = set(team_defaults(defaults.bounds()))
+    sized = team_defaults(TrainConfig().bounds())
     parser = add_command(subparsers, common, "train-allocator", help="train the workload allocator",
                          run=run, description=DESCRIPTION, summarize=summarize)
     parser.add_argument("--hpm", type=Path, required=True, default=argparse.SUPPRESS,
                         help="hpm.json or a fit-hpm artifact folder")
-    for spec in TrainConfig.options():
-        flag = spec.metadata.get("flag", "--" + spec.name.replace("_", "-"))
-        default = getattr(defaults, spec.name)
-        # Absent when not given, so that for_team fills in the team-size default.
-        parser.add_argument(flag, dest=spec.name, type=type(default), default=argparse.SUPPRESS,
-                            choices=spec.metadata.get("choices"),
-                            metavar=None if "choices" in spec.metadata else flag[2:].upper().replace("-", "_"),
-                            help=f"{spec.metadata['help']} (default: "
-                                 f"{BY_TEAM_SIZE if spec.name in sized else default})")
+    # Options are absent unless given, so that for_team fills in the team-size defaults.
+    add_settings_options(parser, TrainConfig, defaults={name: BY_TEAM_SIZE for name in sized})
     parser.add_argument("--eval-states", type=int, default=10_000, help="random states in the final evaluation")
     parser.add_argument("--allow-degenerate", action="store_true",
                         help="train on an HPM whose fit is flagged degenerate (refused otherwise)")
@@ -59,17 +51,15 @@ def config_from_args(args: argparse.Namespace):
     common --seed is the training seed."""
     from allocator.train import TrainConfig
 
-    given = {spec.name: getattr(args, spec.name) for spec in TrainConfig.options()
-             if hasattr(args, spec.name)}
-    return TrainConfig.for_team(**given, seed=args.seed)
+    with option_errors(TrainConfig):
+        return TrainConfig.for_team(**settings_values(TrainConfig, args), seed=args.seed)
 
 
 def run(args: argparse.Namespace) -> Path:
-    from allocator.train import train_allocator_artifact
-    from mocas_tools.progress import is_quiet
-
     from allocator.team import load_team_model
+    from allocator.train import train_allocator_artifact
     from hpm_fit.degenerate import refuse_degenerate
+    from mocas_tools.progress import is_quiet
 
     refuse_degenerate(load_team_model(args.hpm).hpm, f"--hpm {args.hpm}", allow=args.allow_degenerate)
     return train_allocator_artifact(args.hpm, config_from_args(args), args.root,
