@@ -150,8 +150,10 @@ def test_two_fit_apm_runs_at_once_both_succeed_with_a_whole_artifact(tmp_path):
     for k in range(3):
         for name in ("model.pt", "metrics.json", "predictions.parquet", "logs/metrics.csv"):
             assert f"fold_{k}/{name}" in manifest["files"]
+    assert "final/model.pt" in manifest["files"]
     folds = root / "checkpoints" / "apm" / "folds"
-    assert len([artifacts.verify(fold, "fit-apm-fold") for fold in folds.iterdir()]) == 3
+    stages = sorted(artifacts.verify(folder)["stage"] for folder in folds.iterdir())
+    assert stages == ["fit-apm-final", *["fit-apm-fold"] * 3]
     assert sorted(p.name for p in (root / "checkpoints" / "apm").iterdir()) == sorted(
         ["folds", merged.name])
 

@@ -4,10 +4,13 @@ zoo's machinery on a temporary registry with a tiny random model."""
 import json
 import os
 import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from fixtures import one_torch_thread
 
 from awac.cli import main
 from husformer import Husformer, HusformerConfig, load_pretrained, zoo
@@ -20,12 +23,7 @@ TINY = [{"name": "eeg", "channels": 2, "samples": 16, "rate_hz": 16.0},
         {"name": "ear", "channels": 3, "samples": 8, "rate_hz": 8.0}]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny tensors: more threads only contend
-    yield
-    torch.set_num_threads(threads)
+one_thread = pytest.fixture(autouse=True)(one_torch_thread)
 
 
 def _tiny_model(seed=0):
@@ -58,7 +56,8 @@ def onnx_predictor(saved):
 
 def test_saved_file_is_plain_and_round_trips(saved):
     checkpoint = torch.load(saved / "model.pt", weights_only=True)
-    assert checkpoint["format"] == FORMAT and checkpoint["format_version"] == 1
+    assert checkpoint["format"] == FORMAT and checkpoint["format_version"] == 2
+    assert checkpoint["architecture"] == "husformer"
     assert checkpoint["config"]["modalities"][0]["rate_hz"] == 16.0
     assert "inputs.0.input_std" in checkpoint["state_dict"]
     loaded = load_model(saved / "model.pt")
@@ -117,14 +116,18 @@ def test_name_resolution_errors(tmp_path, saved):
         load_pretrained(tmp_path / "apm" / "fold_3")
     assert load_pretrained(tmp_path / "apm" / "fold_3", backend="torch",
                            verify=False).backend == "torch"
-    with pytest.raises(InputError, match="not a model file, a fit-apm fold folder or a zoo"):
+    with pytest.raises(InputError, match="not a model file, a fit-apm artifact or fold folder"):
         load_pretrained("no-such-model", zoo_root=tmp_path / "empty-zoo")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="junk.pt: not a loadable"):
         load_model(tmp_path / "junk.pt")
     torch.save({"format": "something-else"}, tmp_path / "other.pt")
-    with pytest.raises(InputError, match="not an awac-husformer"):
+    with pytest.raises(InputError, match="not an awac-apm"):
         load_model(tmp_path / "other.pt")
+    torch.save({**torch.load(saved / "model.pt", weights_only=True), "architecture": "nope"},
+               tmp_path / "unknown.pt")
+    with pytest.raises(InputError, match="unknown APM architecture 'nope'"):
+        load_model(tmp_path / "unknown.pt")
     checkpoint = torch.load(saved / "model.pt", weights_only=True)
     checkpoint["config"]["width"] = 12
     checkpoint["config"]["heads"] = 3
@@ -133,14 +136,36 @@ def test_name_resolution_errors(tmp_path, saved):
         load_model(tmp_path / "mismatch.pt")
 
 
-def _signal(name, channels, times):
-    """A smooth, channel-distinct test signal: linear in time between samples
-    is exact for a ramp, so resampling can be checked exactly."""
-    offsets = {"eeg": 0.0, "gsr": 5.0, "ear": -3.0}[name]
-    return offsets + np.arange(1, channels + 1)[None, :] * 0.5 * times[:, None]
+OLD_CHECKPOINT = Path(__file__).parent / "data" / "husformer_v1_tiny.pt"
 
 
-def test_stream_at_model_rates_predicts_every_10ms_on_the_latest_window(onnx_predictor):
+def test_a_checkpoint_from_before_the_registry_loads_as_husformer_with_its_outputs():
+    """tests/data/husformer_v1_tiny.pt and its golden output were written by
+    awac before the architecture registry (commit b3cfb64, format
+    awac-husformer version 1, no architecture key); they stay as written."""
+    raw = torch.load(OLD_CHECKPOINT, weights_only=True)
+    assert raw["format"] == "awac-husformer" and raw["format_version"] == 1
+    assert "architecture" not in raw
+    model = load_model(OLD_CHECKPOINT)
+    assert type(model) is Husformer and model.config.token_mode == "time"
+    window, expected = zoo.load_golden(OLD_CHECKPOINT.with_name("husformer_v1_tiny_golden.npz"))
+    for backend in ("torch", "onnx"):
+        # A committed file in no artifact: loaded unchecked, as a user's own file would be.
+        predictor = load_pretrained(OLD_CHECKPOINT, backend=backend, verify=False)
+        np.testing.assert_allclose(predictor.predict_proba(window), expected, atol=1e-5)
+    # Saved again, it is a current file of the same model.
+    with tempfile.TemporaryDirectory() as scratch:
+        again = save_model(Path(scratch) / "model.pt", model)
+        assert torch.load(again, weights_only=True)["architecture"] == "husformer"
+        np.testing.assert_allclose(load_pretrained(again, backend="torch", verify=False)
+                                   .predict_proba(window),
+                                   expected, atol=1e-5)
+
+
+def test_stream_at_model_rates_predicts_every_10ms_on_the_samples_themselves(onnx_predictor):
+    """At the model's own rates the native grid is the samples: the window of
+    a tick is the last samples at or before it (prepare's equivalence at
+    native rates is tests/test_streaming.py)."""
     stream = onnx_predictor.stream()
     rng = np.random.default_rng(3)
     signals = {m["name"]: rng.standard_normal((int(3 * m["rate_hz"]), m["channels"]))
@@ -155,61 +180,21 @@ def test_stream_at_model_rates_predicts_every_10ms_on_the_latest_window(onnx_pre
                 stream.push(m["name"], signals[m["name"]][first:last], np.arange(first, last) / rate)
         emitted += stream.poll()
     times = np.array([t for t, _ in emitted])
-    # Ticks are multiples of 10 ms; the first is the first at which every ring
-    # holds a full window (the last one fills at 15/16 s).
+    # Ticks are multiples of 10 ms; the first is the first at which every
+    # modality holds a full window (the last one fills at 15/16 s); the last
+    # is latency_s (two samples of the slowest modality, gsr at 4 Hz) behind.
     full_at = max((m["samples"] - 1) / m["rate_hz"] for m in TINY)
     assert times[0] == pytest.approx(np.ceil(full_at * 100) / 100)
+    assert stream.latency_s == pytest.approx(0.5) and times[-1] == pytest.approx(2.49)
     np.testing.assert_allclose(np.diff(times), 0.01, atol=1e-9)
     assert stream.skipped_ticks == 0
-    # The prediction at t = 2.5 s is the model's on the windows ending there.
-    tick = int(np.argmin(np.abs(times - 2.5)))
+    # The prediction at t = 2 s is the model's on the windows ending there.
+    tick = int(np.argmin(np.abs(times - 2.0)))
     window = {}
     for m in TINY:
-        last = int(np.floor(2.5 * m["rate_hz"] + 1e-9))
+        last = int(np.floor(2.0 * m["rate_hz"] + 1e-9))
         window[m["name"]] = signals[m["name"]][last - m["samples"] + 1:last + 1].T
     np.testing.assert_allclose(emitted[tick][1], onnx_predictor.predict_proba(window), atol=1e-5)
-
-
-def test_stream_resamples_native_rates_and_skips_stale_ticks(onnx_predictor):
-    native = {"eeg": 32.0, "gsr": 4.0, "ear": 24.0}
-    stream = onnx_predictor.stream(native_rates=native, backlog_s=0.5, stale_after_s=0.2)
-    for m in TINY:  # 2 s at once, without timestamps: consecutive at native rates from 0
-        count = int(2 * native[m["name"]])
-        stream.push(m["name"], _signal(m["name"], m["channels"], np.arange(count) / native[m["name"]]))
-    emitted = stream.poll()
-    # Only ticks within backlog_s of the newest sample are still in the rings.
-    assert emitted and stream.skipped_ticks > 0
-    assert emitted[-1][0] == pytest.approx(1.96)
-    ring = stream.rings["eeg"]
-    last = ring.window_index(1.96, stream.stale_after_s)
-    grid = (last - np.arange(ring.samples)[::-1]) / ring.rate
-    np.testing.assert_allclose(ring.window(last), _signal("eeg", 2, grid).T, atol=1e-5)
-    # One modality stops: once its newest sample is stale, ticks are skipped.
-    skipped = stream.skipped_ticks
-    for name in ("eeg", "ear"):
-        times = 2 + np.arange(int(native[name])) / native[name]
-        stream.push(name, _signal(name, stream.rings[name].channels, times), times)
-    assert len(stream.poll()) < 100 and stream.skipped_ticks > skipped
-
-
-def test_stream_bad_pushes(onnx_predictor):
-    stream = onnx_predictor.stream()
-    with pytest.raises(InputError, match="unknown modality 'ecg'"):
-        stream.push("ecg", np.zeros(3))
-    with pytest.raises(InputError, match=r"takes \(n, 2\)"):
-        stream.push("eeg", np.zeros((3, 5)))
-    stream.push("eeg", np.zeros((3, 2)), [0.0, 0.1, 0.2])
-    with pytest.raises(InputError, match="timestamps must increase"):
-        stream.push("eeg", np.zeros((1, 2)), [0.2])
-    with pytest.raises(InputError, match="unknown modalities"):
-        onnx_predictor.stream(native_rates={"ecg": 100.0})
-
-
-def test_stream_needs_rates_in_the_config():
-    config = HusformerConfig(modalities=[{k: v for k, v in m.items() if k != "rate_hz"}
-                                         for m in TINY], width=8, heads=2, layers=1)
-    with pytest.raises(InputError, match="no rate_hz"):
-        Predictor(Husformer(config), backend="torch").stream()
 
 
 # -- the zoo machinery, on a temporary registry -----------------------------------------
