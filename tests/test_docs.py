@@ -47,6 +47,7 @@ import re
 import subprocess
 import sys
 import tomllib
+import types
 from pathlib import Path
 
 import pytest
@@ -145,12 +146,22 @@ class PageRun:
 
     def __init__(self, path: Path, workspace: Path, values: dict[str, str]) -> None:
         self.path, self.workspace, self.values = path, workspace, values
-        self.namespace: dict = {"__name__": f"docs_{path.stem}"}
+        # A module of its own, so that what a page defines behaves as in a file
+        # (dataclasses look their class's module up in sys.modules).
+        self.module = types.ModuleType("docs_" + re.sub(r"\W", "_", path.stem))
+        self.namespace: dict = self.module.__dict__
         self.session = workspace / f".{path.stem}.session.sh"
         self.session.unlink(missing_ok=True)
         self.output: tuple[Block, str] | None = None   # the last run block and what it printed
 
     def run(self) -> None:
+        sys.modules[self.module.__name__] = self.module
+        try:
+            self._run_blocks()
+        finally:
+            sys.modules.pop(self.module.__name__, None)
+
+    def _run_blocks(self) -> None:
         for block in blocks(self.path):
             if block.language in RUN_LANGUAGES:
                 text = block.filled(self.values)
@@ -338,13 +349,16 @@ def test_own_data_walk_through_makes_every_artifact(tmp_path_factory, request, p
         assert len(folders) == 1, f"{stage}: {folders}"
         verify(folders[0], stage)
     apm = made["fit-apm"][0]
-    assert (apm / "fold_0" / "model.pt").is_file()
+    final = json.loads((apm / "metrics.json").read_text())["final"]
+    assert (apm / "final" / "model.pt").is_file() and final["epochs"] >= 1
     hpm = json.loads((made["fit-hpm"][0] / "hpm.json").read_text())
     assert list(hpm["sources"]) == ["objective"] and hpm["beta"] == 0
     registry = json.loads((workspace / "checkpoints" / "my-zoo" / "registry.json").read_text())
     assert sorted(entry["kind"] for entry in registry["models"]) == ["allocator", "apm"]
     assert all(entry["trained_on"]["data"].startswith("own recordings")
                for entry in registry["models"])
+    shipped = next(entry for entry in registry["models"] if entry["kind"] == "apm")
+    assert "final" in shipped["metrics"] and "fold" not in shipped["metrics"]
     assert (workspace / "my-study" / "trials.csv").read_bytes() == \
         (REPOSITORY / "tests" / "data" / "own_data" / "study" / "trials.csv").read_bytes()
 
