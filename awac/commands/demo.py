@@ -70,8 +70,10 @@ def print_summary_table(summary: dict) -> None:
     for label, key, extra in rows:
         value = summary["timings_s"]["total"] if key is None else summary[key]
         # A p-value of exactly 0 is one below the smallest double, not zero.
-        text = "< 1e-300" if key is not None and key.startswith("allocator.p_") and value == 0 \
-            else f"{value:.4g}"
+        if key is not None and key.startswith("allocator.p_") and value == 0:
+            text = "< 1e-300"
+        else:  # scores on one scale read alike: 0.585 beside 0.805, not 0.8054
+            text = f"{value:.3f}" if key is not None and "macro_f1" in key else f"{value:.4g}"
         if extra is not None:
             other = summary[extra]
             text += f" ({other:.3g})" if key.startswith("hpm") else f" ± {other:.3f}"
