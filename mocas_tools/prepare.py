@@ -156,7 +156,7 @@ def _check_trial_in_recording(trial: dict[str, Any], span: tuple[int, int], path
     if inside and (end - start) - inside > inside:  # no overlap at all: an empty trial, later
         raise InputError(
             f"{path}: trial {trial['trial']} (trials.csv row {trial['row'] + 2}): start_ns {start} "
-            f"..end_ns {end} lies mostly outside the recording, whose messages run from {first} "
+            f"to end_ns {end} lies mostly outside the recording, whose messages run from {first} "
             f"to {last} ns ({(last - first) / NS:.1f} s); start_ns and end_ns are the "
             "recording's log times in ns since the epoch")
 
