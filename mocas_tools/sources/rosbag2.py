@@ -22,10 +22,10 @@ metadata.yaml is read as rosbag2 writes it, versions 1 to 9 (the fields
 rosbag2_storage's yaml.hpp decodes per version): ``version``,
 ``storage_identifier``, ``relative_file_paths``, ``duration``,
 ``starting_time``, ``message_count``, ``topics_with_message_count``;
-``compression_format``/``compression_mode`` from 3; ``files`` (per-file
-start, duration and count) from 5; ``ros_distro`` from 8. A listed path is
-taken by its file name inside the bag folder (versions 1-3 wrote
-``<bag>/<file>``), so a listed file can never lie outside the folder.
+``compression_format``/``compression_mode`` from 3; what later versions
+add (``files``, ``custom_data``, ``ros_distro``) reading does not need. A
+listed path is taken by its file name inside the bag folder (versions 1-3
+wrote ``<bag>/<file>``), so a listed file can never lie outside the folder.
 
 rosbags reads the same folders, but its DirectoryReader opens every storage
 file (and decompresses a file-compressed bag into a temporary folder) to
@@ -45,7 +45,6 @@ from mocas_tools.errors import InputError
 METADATA = "metadata.yaml"
 STORAGES = {".mcap": "mcap", ".db3": "sqlite3"}
 FILE_COMPRESSION_SUFFIX = ".zstd"
-KNOWN_VERSIONS = range(1, 10)
 _SPLIT_NAME = re.compile(r"(?P<prefix>.+)_(?P<index>\d+)")
 
 
@@ -68,14 +67,6 @@ def _stem(path: Path) -> str:
 
 
 @dataclass
-class FileInfo:
-    path: Path
-    start_ns: int | None
-    duration_ns: int | None
-    message_count: int | None
-
-
-@dataclass
 class TopicMetadata:
     name: str
     type_name: str
@@ -95,8 +86,6 @@ class BagMetadata:
     topics: list[TopicMetadata]
     compression_format: str | None = None
     compression_mode: str | None = None   # None, "file" or "message"
-    file_info: list[FileInfo] = field(default_factory=list)
-    ros_distro: str | None = None
 
 
 @dataclass
@@ -171,21 +160,11 @@ def parse_metadata(path: Path) -> BagMetadata:
     if mode and compression_format != "zstd":
         raise InputError(f"{path}: compression_format '{compression_format}': only zstd "
                          "compression is read")
-    file_info = []
-    if version >= 5:
-        for entry in info.get("files") or []:
-            if isinstance(entry, dict) and isinstance(entry.get("path"), str):
-                file_info.append(FileInfo(
-                    folder / PurePath(entry["path"]).name,
-                    (entry.get("starting_time") or {}).get("nanoseconds_since_epoch"),
-                    (entry.get("duration") or {}).get("nanoseconds"),
-                    entry.get("message_count")))
     return BagMetadata(path, version, storage, [folder / PurePath(name).name for name in names],
                        _nanoseconds(info, "starting_time", "nanoseconds_since_epoch", path),
                        _nanoseconds(info, "duration", "nanoseconds", path),
                        int(_get(info, "message_count", path, int)), topics,
-                       compression_format or None, mode, file_info,
-                       info.get("ros_distro") if version >= 8 else None)
+                       compression_format or None, mode)
 
 
 def _storage_files(folder: Path) -> list[Path]:
