@@ -195,6 +195,27 @@ def test_bad_metadata_is_named(tmp_path):
         read_recording(bag)
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("message_count", "many", r"topic /sensors/\w+: message_count 'many' is not a whole number"),
+    ("files", [{"path": "x", "starting_time": 7, "duration": [1]}], None),  # not read: no error
+])
+def test_bad_metadata_values_are_named(tmp_path, field, value, message):
+    messages = bag_messages(write_mcap(tmp_path / "plain.mcap", signal_topics(T0, 1)))
+    bag = write_rosbag2(tmp_path / "bag", messages)
+    document = yaml.safe_load((bag / "metadata.yaml").read_text())
+    info = document["rosbag2_bagfile_information"]
+    if field == "message_count":
+        info["topics_with_message_count"][0]["message_count"] = value
+    else:
+        info[field] = value
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(document))
+    if message is None:
+        assert read_recording(bag).topics
+    else:
+        with pytest.raises(InputError, match=message):
+            describe_recording(bag)
+
+
 # ------------------------------------------------------------ names, namespaces, definitions
 
 def test_topics_match_with_or_without_the_leading_slash(tmp_path):

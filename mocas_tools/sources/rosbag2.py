@@ -147,9 +147,12 @@ def parse_metadata(path: Path) -> BagMetadata:
         if not isinstance(meta, dict) or not isinstance(meta.get("name"), str):
             raise InputError(f"{path}: topics_with_message_count entry {entry!r} has no "
                              "topic_metadata name")
+        count = entry.get("message_count") or 0
+        if not isinstance(count, int) or isinstance(count, bool):
+            raise InputError(f"{path}: topic {meta['name']}: message_count {count!r} is not "
+                             "a whole number")
         topics.append(TopicMetadata(meta["name"], str(meta.get("type", "")),
-                                    str(meta.get("serialization_format", "")),
-                                    int(entry.get("message_count") or 0)))
+                                    str(meta.get("serialization_format", "")), count))
     mode = str(info.get("compression_mode") or "").lower() if version >= 3 else ""
     compression_format = str(info.get("compression_format") or "") if version >= 3 else ""
     if mode in ("", "none"):
