@@ -552,7 +552,9 @@ def prepare(source: Path | str, spec: Spec, options: PrepareOptions, root: Path 
     trial_labels(table, options.label_rule)  # fail on an impossible label rule before any work
     roots = recording_roots(folder, allow_outside)
     read_paths = []
-    for row, recording in zip(table.index, table["recording"]):
+    # Once per recording (a session's bag may hold several trials), at its first row.
+    first_rows = table.drop_duplicates("recording")
+    for row, recording in zip(first_rows.index, first_rows["recording"]):
         for part in recording_parts(recording):
             path = resolve_recording(folder, part, roots, f"{folder / TRIALS_CSV}: row {int(row) + 2}")
             read_paths.extend(_files_read(path, folder))
@@ -576,8 +578,6 @@ def prepare(source: Path | str, spec: Spec, options: PrepareOptions, root: Path 
 
 def _dataset_name(folder: Path) -> str:
     """The recordings folder's name, less an artifact fingerprint suffix."""
-    import re
-
     name = folder.resolve().name
     return (re.sub(r"-[0-9a-f]{12}$", "", name) or "recordings") + "-windows"
 
