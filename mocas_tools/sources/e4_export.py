@@ -318,6 +318,23 @@ def _read(export: E4Export, topics: Iterable[str] | None) -> dict[str, DecodedTo
     return result
 
 
+def _export_files(export: E4Export) -> list[Path]:
+    """The zip, or the export's files in its folder."""
+    if export.storage == "zip":
+        return [export.path]
+    return [export.path / name for name in export.files()]
+
+
+def _recording(export: E4Export, topics: Iterable[str] | None, source: str) -> Recording:
+    available = [entry.topic for entry in FILES if entry.name.lower() in export.members]
+    # The files read: the zip itself (its members are named in a note), so a
+    # check of where files resolve sees the real file.
+    files = [str(file) for file in _export_files(export)]
+    notes = ([f"zip members read: {', '.join(export.files())}"]
+             if export.storage == "zip" else [])
+    return Recording(export.path, source, _read(export, topics), available, files, notes)
+
+
 class E4ExportSource:
     """An E4 connect export (folder or .zip) behind the reader protocol."""
 
@@ -327,25 +344,16 @@ class E4ExportSource:
         return is_e4_export(path)
 
     def read(self, path: Path, topics, options: ReadOptions) -> Recording:
-        export = E4Export(path)
-        available = [entry.topic for entry in FILES if entry.name.lower() in export.members]
-        # The files read: the zip itself (its members are named in a note), so a
-        # check of where files resolve sees the real file.
-        files = [str(file) for file in self.files(path)]
-        notes = ([f"zip members read: {', '.join(export.files())}"]
-                 if export.storage == "zip" else [])
-        return Recording(path, self.name, _read(export, topics), available, files, notes)
+        return _recording(E4Export(path), topics, self.name)
 
     def files(self, path: Path) -> list[Path]:
-        """The zip, or the export's files in its folder."""
-        export = E4Export(path)
-        return [path] if export.storage == "zip" else [path / name for name in export.files()]
+        return _export_files(E4Export(path))
 
     def describe(self, path: Path) -> RecordingInfo:
         from mocas_tools.sources.summary import info_from_recording
 
         export = E4Export(path)
-        info = info_from_recording(self.read(path, None, ReadOptions()), export.storage,
+        info = info_from_recording(_recording(export, None, self.name), export.storage,
                                    ", ".join(export.compression))
         if "info.txt" in export.members:
             info.notes.append(f"{export.members['info.txt']} describes the export")
