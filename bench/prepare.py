@@ -75,10 +75,13 @@ def time_in_process(cohort: Path, workers: int) -> tuple[float, float, int]:
 
     set_quiet(True)
     with tempfile.TemporaryDirectory() as root:
-        cpu, started = time.process_time(), time.perf_counter()
+        # With --workers > 1 the pool's processes do the work: their CPU time
+        # is this process's children's once the pool has joined them.
+        cpu, started = time.process_time() + children_cpu(), time.perf_counter()
         path = prepare(cohort, load_spec("mocas"), PrepareOptions(), root, workers=workers,
                        force=True)
-        wall, cpu = time.perf_counter() - started, time.process_time() - cpu
+        wall = time.perf_counter() - started
+        cpu = time.process_time() + children_cpu() - cpu
         return wall, cpu, verify(path, "prepare")["info"]["messages_read"]
 
 
@@ -157,9 +160,15 @@ def time_read(path: Path, topics: list[str]) -> tuple[float, float]:
     return time.perf_counter() - started, time.process_time() - cpu
 
 
-def median_line(name: str, values: list[tuple[float, float]], unit: str, scale: float) -> str:
-    wall = statistics.median(scale / v[0] for v in values)
-    cpu = statistics.median(scale / v[1] for v in values)
+def medians(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    """(wall, CPU) medians of runs given as (wall, CPU) seconds per unit."""
+    return statistics.median(run[0] for run in runs), statistics.median(run[1] for run in runs)
+
+
+def median_line(name: str, runs: list[tuple[float, float]], unit: str) -> str:
+    """Units per second, the median over runs given as (wall, CPU) seconds per unit."""
+    wall = statistics.median(1 / run[0] for run in runs)
+    cpu = statistics.median(1 / run[1] for run in runs)
     return f"{name}={cpu:,.1f} {unit} by CPU time ({wall:,.1f} by wall time)"
 
 
@@ -207,22 +216,17 @@ def main() -> None:
             throughput[label] = [(wall / size * 1e6, cpu / size * 1e6) for wall, cpu in runs]
             shutil.rmtree(path, ignore_errors=True)
 
-    print(median_line("cli_msgs_per_s", [(w, c) for w, c in cli], "msg/s", 1.0))
-    print(median_line("in_process_msgs_per_s", in_process, "msg/s", 1.0))
-    print(median_line("generic_decode_msgs_per_s", generic, "msg/s", 1.0))
+    print(median_line("cli_msgs_per_s", cli, "msg/s"))
+    print(median_line("in_process_msgs_per_s", in_process, "msg/s"))
+    print(median_line("generic_decode_msgs_per_s", generic, "msg/s"))
     for label, runs in throughput.items():
-        print(median_line(f"read_mb_per_s[{label}]", runs, "MB/s", 1.0))
-    per_cpu = {name: statistics.median(v[1] for v in values)
-               for name, values in (("cli", cli), ("in_process", in_process),
-                                    ("generic", generic))}
-    per_wall = {name: statistics.median(v[0] for v in values)
-                for name, values in (("cli", cli), ("in_process", in_process),
-                                     ("generic", generic))}
+        print(median_line(f"read_mb_per_s[{label}]", runs, "MB/s"))
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
-    print(f"in_process_vs_generic_decode={per_cpu['generic'] / per_cpu['in_process']:.2f} "
-          f"(wall {per_wall['generic'] / per_wall['in_process']:.2f})")
-    print(f"cli_vs_generic_decode={per_cpu['generic'] / per_cpu['cli']:.2f} "
-          f"(wall {per_wall['generic'] / per_wall['cli']:.2f})")
+    generic_wall, generic_cpu = medians(generic)
+    for name, runs in (("in_process", in_process), ("cli", cli)):
+        wall, cpu = medians(runs)
+        print(f"{name}_vs_generic_decode={generic_cpu / cpu:.2f} "
+              f"(wall {generic_wall / wall:.2f})")
 
 
 if __name__ == "__main__":
