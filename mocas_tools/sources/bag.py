@@ -130,6 +130,8 @@ def _check_cdr(read: _FileRead) -> None:
 
 def _join(files: list[_FileRead]) -> dict[str, TopicPayloads]:
     """Each topic's messages over the files, in file order, over one shared buffer."""
+    if len(files) == 1:
+        return files[0].topics
     buffers, bases, base = [], {}, 0
     for read in files:
         for payloads in read.topics.values():
@@ -137,8 +139,6 @@ def _join(files: list[_FileRead]) -> dict[str, TopicPayloads]:
                 bases[id(payloads.buffer)] = base
                 buffers.append(payloads.buffer)
                 base += len(payloads.buffer)
-    if len(files) == 1:
-        return files[0].topics
     buffer = np.concatenate(buffers) if buffers else np.zeros(0, np.uint8)
     by_topic: dict[str, list[TopicPayloads]] = {}
     for read in files:
