@@ -40,10 +40,10 @@ from mocas_tools.sources.bag import BagSource
 from mocas_tools.sources.csv_source import CsvSource
 from mocas_tools.sources.summary import info_from_recording
 from mocas_tools.spec import Spec, read_options
-from mocas_tools.trials import TRIALS_CSV, recording_parts
+from mocas_tools.trials import TRIALS_CSV, recording_parts, required_columns
 
 NS = 1_000_000_000
-TEMPLATE_COLUMNS = ["participant", "trial", "recording", "start_ns", "end_ns", "workload"]
+TEMPLATE_COLUMNS = required_columns("workload")   # what prepare needs by default
 
 
 def rate_hz(topic: TopicInfo) -> float | None:
