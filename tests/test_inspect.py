@@ -248,6 +248,19 @@ def test_bad_paths(tmp_path, capsys):
     assert "a windowed-CSV spec names no topics" in capsys.readouterr().err
 
 
+def test_a_truncated_bag_is_counted_to_its_damage_and_says_so(tmp_path, capsys):
+    whole = write_mcap(tmp_path / "whole.mcap", signal_topics(T0, 4), chunk_size=1500)
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    code, report, _ = inspect_json(capsys, cut)
+    entry = report["recordings"][0]
+    assert code == 0 and 0 < entry["messages"] < sum(
+        topic["count"] for topic in inspect_json(capsys, whole)[1]["recordings"][0]["topics"])
+    assert [note for note in entry["notes"] if "cut.mcap: corrupt or truncated at byte" in note
+            and note.endswith("counted are the messages before it")]
+
+
 @pytest.mark.parametrize("variant", [
     {"splits": 3}, {"compression": "storage"}, {"compression": "message"},
     {"compression": "file"}, {"storage": "sqlite3", "splits": 2},

@@ -251,7 +251,10 @@ def describe_bag(path: Path) -> RecordingInfo:
     counts: dict[str, TopicInfo] = {}
     for file in layout.files:
         compressed = rosbag2.storage_of(file)[1]
-        for topic in _describe_file(file, layout.storage, compressed):
+        topics, damage = _describe_file(file, layout.storage, compressed)
+        if damage is not None:
+            info.notes.append(f"{damage}: counted are the messages before it")
+        for topic in topics:
             known = counts.get(topic.name)
             if known is None:
                 counts[topic.name] = topic
@@ -270,7 +273,10 @@ def _extreme(pick, *values):
     return pick(present) if present else None
 
 
-def _describe_file(path: Path, storage: str, compressed: bool) -> list[TopicInfo]:
+def _describe_file(path: Path, storage: str, compressed: bool
+                   ) -> tuple[list[TopicInfo], str | None]:
+    """The file's topics, from its summary where it has one, else by reading it,
+    and the damage that reading stopped at (None: none, or not read)."""
     data = _decompress_file(path) if compressed else None
     if storage == "mcap":
         if data is not None:
@@ -279,18 +285,18 @@ def _describe_file(path: Path, storage: str, compressed: bool) -> list[TopicInfo
             with open(path, "rb") as handle:  # seeks to the footer: reads the summary only
                 topics = _mcap_summary_topics(handle)
         if topics is not None:
-            return topics
+            return topics, None
     else:
         topics = _db3_topics(path if data is None else data, str(path))
         if topics is not None:
-            return topics
+            return topics, None
     from mocas_tools.sources.mcap_source import NO_SCHEMA
 
     read = _read_file(path, storage, compressed, None)
     return [TopicInfo(name, None if p.type_name == NO_SCHEMA else p.type_name, len(p),
                       int(p.log_time_ns.min()) if len(p) else None,
                       int(p.log_time_ns.max()) if len(p) else None)
-            for name, p in read.topics.items()]
+            for name, p in read.topics.items()], read.damage
 
 
 def _mcap_summary_topics(stream) -> list[TopicInfo] | None:
