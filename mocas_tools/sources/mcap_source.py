@@ -360,6 +360,8 @@ class _Collector:
         """Nothing read so far can be vouched for (a failed data section CRC)."""
         self.parts.clear()
         self.loose.clear()
+        self.buffers.clear()        # nothing refers to them now: result() joins none
+        self.base, self.file_base = 0, None
         self.count, self.first, self.last = 0, np.iinfo(np.int64).max, 0
 
     def available(self) -> list[str]:
