@@ -12,6 +12,7 @@ missing. Unknown columns are carried into the trials table as read.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,8 @@ def window_columns(table: pd.DataFrame) -> list[str]:
             if column in table.columns]
 
 
-def _first_bad(path: Path, bad: pd.Series, message: str) -> None:
+def _first_bad(path: Path, bad: pd.Series, message: Callable[[int], str]) -> None:
+    """InputError at the first row where ``bad`` holds, worded by ``message(row)``."""
     if bad.any():
         row = int(np.argmax(bad.to_numpy()))
         raise InputError(f"{path}: row {row + 2}: {message(row)}")
