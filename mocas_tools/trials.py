@@ -67,6 +67,11 @@ def _first_bad(path: Path, bad: pd.Series, message: Callable[[int], str]) -> Non
         raise InputError(f"{path}: row {row + 2}: {message(row)}")
 
 
+def _shown(cell) -> str:
+    """A cell in a message: text quoted, a number as written (1.5, not np.float64(1.5))."""
+    return repr(cell) if isinstance(cell, str) else str(cell)
+
+
 def read_trials_table(folder: Path | str, label_rule: str = "workload") -> pd.DataFrame:
     """trials.csv, validated: the required columns, sane types, one row per trial."""
     path = Path(folder) / TRIALS_CSV
@@ -86,9 +91,11 @@ def read_trials_table(folder: Path | str, label_rule: str = "workload") -> pd.Da
     for column in (c for c in _INTEGER_COLUMNS if c in table.columns):
         numbers = pd.to_numeric(table[column], errors="coerce")
         hint = "" if column in BASE_COLUMNS else " (leave the column out where it is not known)"
-        _first_bad(path, numbers.isna() | (numbers != np.round(numbers)),
+        # NaN, inf and values past int64 (1e30 ns) would not survive astype(int64).
+        whole = np.isfinite(numbers) & (numbers == np.round(numbers)) & (numbers.abs() < 2**63)
+        _first_bad(path, ~whole,
                    lambda row: f"column {column} must be an integer, got "
-                               f"{table[column].iloc[row]!r}{hint}")
+                               f"{_shown(table[column].iloc[row])}{hint}")
         table[column] = numbers.astype(np.int64)
     for column in (c for c in ANSWER_COLUMNS if c in table.columns):
         numbers = pd.to_numeric(table[column], errors="coerce")

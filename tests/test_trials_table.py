@@ -5,6 +5,8 @@ from both when absent; and a dataset without them still trains an APM."""
 
 from __future__ import annotations
 
+import re
+
 import pandas as pd
 import pytest
 from test_prepare_bags import TEST_RATE, write_folder, write_spec
@@ -95,6 +97,22 @@ def test_blank_workload_is_allowed_only_when_another_rule_labels(tmp_path):
     read_windows(run(folder, tmp_path / "r1", label_rule="isa-tertiles"))
     with pytest.raises(InputError, match=r"trials\.csv: row 3: workload must be one of"):
         run(folder, tmp_path / "r2")
+
+
+@pytest.mark.parametrize("start_ns, end_ns, bad, shown", [
+    ("1e30", "2e30", "start_ns", "1e+30"),                    # past int64: it would wrap
+    ("99999999999999999999", "199999999999999999999", "start_ns", "99999999999999999999"),
+    ("5", "inf", "end_ns", "inf"),                            # astype(int64) raised
+    ("1.5", "3", "start_ns", "1.5"),
+])
+def test_times_that_are_not_int64_are_named(tmp_path, start_ns, end_ns, bad, shown):
+    from mocas_tools.trials import read_trials_table
+
+    (tmp_path / "trials.csv").write_text("participant,trial,recording,start_ns,end_ns,workload\n"
+                                         f"P01,1,x.mcap,{start_ns},{end_ns},low\n")
+    with pytest.raises(InputError, match=rf"trials\.csv: row 2: column {bad} must be an integer, "
+                                         rf"got {re.escape(shown)}$"):
+        read_trials_table(tmp_path)
 
 
 @pytest.mark.slow
