@@ -74,7 +74,7 @@ class TrainConfig:
     ent_coef: float = 0.0
     clip_range: float = 0.2
     hidden_sizes: list[int] = field(default_factory=lambda: [128, 128])
-    activation: str = "tanh"
+    activation: str = setting("tanh", "the networks' activation", choices=ACTIVATIONS, cli=False)
     eval_every: int = 10_000
     eval_states: int = 2_000
     # The networks are tiny: extra torch threads only add synchronisation, and
@@ -83,8 +83,6 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check_settings(self, "TrainConfig")
-        if self.activation not in ACTIVATIONS:
-            raise InputError(f"activation={self.activation!r}: choose one of {', '.join(ACTIVATIONS)}")
         if self.actor == "per-operator" and self.codec != "scores":
             raise InputError(f"actor=per-operator outputs scores per operator; it needs codec=scores, "
                              f"not {self.codec!r}")
@@ -265,21 +263,15 @@ def train(team: TeamModel, config: TrainConfig, show_progress: bool = True,
     return model, evaluation.rows
 
 
-def steps_to_ratio(curve: list[dict[str, float]], target: float = TARGET_RATIO) -> int | None:
-    """The first evaluated step count from which the ratio stays >= target."""
+def reached_at(curve: list[dict[str, float]], target: float = TARGET_RATIO) -> dict[str, Any] | None:
+    """The first curve row from which the ratio stays >= target (None if it never does)."""
     reached = None
     for row in curve:
-        if row["ratio_to_oracle"] >= target:
-            reached = reached if reached is not None else int(row["timesteps"])
-        else:
+        if row["ratio_to_oracle"] < target:
             reached = None
+        elif reached is None:
+            reached = row
     return reached
-
-
-def reached_at(curve: list[dict[str, float]], target: float = TARGET_RATIO) -> dict[str, Any] | None:
-    """The curve row from which the ratio stays >= target (None if it never does)."""
-    steps = steps_to_ratio(curve, target)
-    return next((row for row in curve if row["timesteps"] == steps), None) if steps is not None else None
 
 
 def policy_config(team: TeamModel, config: TrainConfig) -> dict[str, Any]:
