@@ -53,7 +53,7 @@ class TeamModel:
 
     def __post_init__(self) -> None:
         hpm = self.hpm
-        sources = {name: source for name, source in hpm.sources.items() if source is not None}
+        sources = hpm.sources  # the sources the HPM has, one or both
         weights = {"objective": hpm.alpha, "subjective": hpm.beta}
         peak = sum(weights[name] * source.peak_performance for name, source in sources.items())
         values = {"peak performance alpha P_o(mu) + beta P_s(mu) (score / the participant's "
