@@ -8,6 +8,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from allocator.evaluate import p_against
 from husformer.cv import model_metrics, model_name
 
 from awac.demo.pipeline import LFLSTM_STAGE, DemoRun
@@ -32,8 +33,6 @@ def summarise(run: DemoRun) -> dict[str, Any]:
     hpm = _read_json(run.path("fit-hpm") / "hpm.json")
     truth = _read_json(run.path("simulate") / "truth.json")
     evaluation = _read_json(run.path("evaluate") / "eval.json")
-    ppo_vs_random = next(test for test in evaluation["pairwise_ttests_bonferroni"]
-                         if {test["a"], test["b"]} == {"ppo", "random"})
     summary: dict[str, Any] = {"preset": run.preset}
     # apm.participant / apm.window: the demo's main APM (Husformer), whatever
     # architecture fit-apm names in its metrics.
@@ -66,7 +65,7 @@ def summarise(run: DemoRun) -> dict[str, Any]:
         summary[f"allocator.{method}.p_team_mean"] = numbers["mean"]
         summary[f"allocator.{method}.ratio_to_oracle"] = numbers["ratio_to_oracle"]
     summary["allocator.ppo_ratio_to_oracle"] = evaluation["ppo_ratio_to_oracle"]
-    summary["allocator.p_ppo_vs_random"] = ppo_vs_random["p_bonf"]
+    summary["allocator.p_ppo_vs_random"] = p_against(evaluation, "ppo")
     summary["allocator.states"] = evaluation["states"]
     summary["timings_s"] = {label: round(stage.seconds, 2) for label, stage in run.stages.items()}
     summary["timings_s"]["total"] = round(sum(s.seconds for s in run.stages.values()), 2)
