@@ -135,10 +135,7 @@ def trial_points(trials: pd.DataFrame, objective_cwl: pd.DataFrame | pd.Series |
                          "performance (score / mean score) is undefined")
 
     if "objective" not in sources:
-        merged = points.assign(objective_cwl=np.nan)
-        info = {"dropped_participants": dropped, "trials_without_objective_cwl": None,
-                "n_trials": int(len(merged)), "n_participants": int(merged["participant"].nunique())}
-        return merged[list(POINT_COLUMNS)], info
+        return _with_info(points.assign(objective_cwl=np.nan), dropped, None)
     objective = _objective_frame(objective_cwl, objective_where)
     merged = points.merge(objective, on=["participant", "trial"], how="left", validate="one_to_one")
     all_trials = _keys(trials, where)   # dropped participants' trials are known, not unknown
@@ -148,12 +145,17 @@ def trial_points(trials: pd.DataFrame, objective_cwl: pd.DataFrame | pd.Series |
         raise InputError(f"{objective_where}: {len(unknown)} (participant, trial) pair(s) not in {where} "
                          f"(first: {unknown[0][0]} trial {unknown[0][1]}); are these from another dataset?")
     without_objective = int(merged["objective_cwl"].isna().sum())
-    if without_objective and "subjective" not in sources:
+    if without_objective:
+        fate = ("they count for the subjective source only" if "subjective" in sources
+                else "they are left out")
         status(f"[yellow]fit-hpm: {without_objective} trial(s) have no windows, so no objective CWL; "
-               "they are left out[/yellow]")
-    elif without_objective:
-        status(f"[yellow]fit-hpm: {without_objective} trial(s) have no windows, so no objective CWL; "
-               "they count for the subjective source only[/yellow]")
+               f"{fate}[/yellow]")
+    return _with_info(merged, dropped, without_objective)
+
+
+def _with_info(merged: pd.DataFrame, dropped: list[str], without_objective: int | None
+               ) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """trial_points' result: the point columns and what was left out."""
     info = {"dropped_participants": dropped, "trials_without_objective_cwl": without_objective,
             "n_trials": int(len(merged)), "n_participants": int(merged["participant"].nunique())}
     return merged[list(POINT_COLUMNS)], info
