@@ -28,6 +28,7 @@ from torch import nn
 
 from allocator.allocations import AllocationBounds
 from allocator.baselines import knapsack_oracle
+from allocator.env import ObservationScaling
 from allocator.networks import build_actor
 
 # Stands for log(0) in the programme: finite, so no inf - inf or 0 * inf turns
@@ -145,7 +146,7 @@ class AllocationScorePolicy(ActorCriticPolicy):
     (allocator.networks); `blocks` = observation blocks per operator."""
 
     def __init__(self, *args, allocation_bounds: tuple[int, int, int, int], actor: str = "mlp",
-                 blocks: int = 5, **kwargs):
+                 blocks: int = len(ObservationScaling.BLOCKS), **kwargs):
         self.allocation_bounds = tuple(int(value) for value in allocation_bounds)
         self.actor_kind, self.blocks = actor, int(blocks)
         super().__init__(*args, **kwargs)
