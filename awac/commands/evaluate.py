@@ -33,7 +33,6 @@ def register(subparsers, common: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> Path:
-
     from allocator.evaluate import check_states, evaluate_methods
     from allocator.policy import load_policy
     from allocator.team import load_team_model
