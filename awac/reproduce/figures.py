@@ -237,6 +237,11 @@ def plot_allocation_transitions(transitions: pd.DataFrame | Sequence[Mapping[str
     figure = _new_figure(7.0, 1.9 * len(panels) + 0.6)
     axes_list = figure.subplots(len(panels), 1, sharex=True)
     width = 0.8 / max(len(operators), 1)
+    # The first step of each set after the first, where the panels draw a boundary.
+    set_starts = []
+    if "set" in frame.columns:
+        ordered = frame.drop_duplicates("step").sort_values("step")
+        set_starts = list(ordered["step"][ordered["set"].diff().fillna(0) != 0])
     for axes, (column, label) in zip(axes_list, panels):
         if column == "team_performance":
             team = frame.groupby("step")["team_performance"].first().sort_index()
@@ -263,10 +268,8 @@ def plot_allocation_transitions(transitions: pd.DataFrame | Sequence[Mapping[str
             axes.set_ylim(*PREDICTED_CWL_LIMITS)
         axes.set_ylabel(label, fontsize=9)
         axes.grid(alpha=0.3)
-        if "set" in frame.columns:
-            ordered = frame.drop_duplicates("step").sort_values("step")
-            for step in ordered["step"][ordered["set"].diff().fillna(0) != 0]:
-                axes.axvline(step - 0.5, color="grey", linestyle="--", linewidth=1)
+        for step in set_starts:
+            axes.axvline(step - 0.5, color="grey", linestyle="--", linewidth=1)
     # One key for the operators (line, marker and bar colour), outside the panels.
     handles, labels = axes_list[0].get_legend_handles_labels()
     figure.legend(handles, labels, fontsize=8, loc="outside upper center", ncols=len(operators))
