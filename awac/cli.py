@@ -218,8 +218,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def _named_command(argv: list[str]) -> str | None:
     """The command an argument list names, when it names a known one first."""
-    first = next((arg for arg in argv if not arg.startswith("-")), None)
-    return first if first in COMMAND_MODULES and argv and argv[0] == first else None
+    return argv[0] if argv and argv[0] in COMMAND_MODULES else None
 
 
 def _one_line(message: object) -> str:
