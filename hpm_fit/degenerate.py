@@ -45,8 +45,6 @@ MIN_LEVELS_UNDER_PEAK = 1.5
 # not exactly on, a bound).
 BOUND_SLACK = 1e-3
 
-REASON_CODES = ("peak_in_gap", "sigma_below_spacing", "implausible_height")
-
 
 def narrowest_sigma(levels: np.ndarray) -> float:
     """Half the median spacing of the distinct CWL levels (sorted): the narrowest
