@@ -80,8 +80,7 @@ def statistics(p_team: dict[str, np.ndarray]) -> dict[str, Any]:
 
 
 # The evaluation holds every state's table of predicted performance per
-# allocation in memory at once, so its size is bounded (the default 10,000
-# states give each method's ratio to the oracle to about 1e-3).
+# allocation in memory at once, so its size is bounded.
 MAX_STATES = 1_000_000
 
 

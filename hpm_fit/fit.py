@@ -152,7 +152,7 @@ def fit_gaussian(cwl, performance, area_rule: str = "fitted", source: str = "sou
     # the median spacing is the narrowest curve the levels still resolve. The
     # height is bounded by degenerate.HEIGHT_FACTOR times the largest
     # |performance|: unbounded, a narrow peak in a gap of the data, held up by
-    # its tails, reached heights of 1e11 on a pilot.
+    # its tails, rose without limit on a pilot (docs/hpm.md).
     height_max = height_limit(performance)
     sigma_low = max(span * 1e-3, narrowest_sigma(levels))
     fixed_area = None
