@@ -25,7 +25,7 @@ from allocator.networks import ACTIVATIONS, ACTORS
 from allocator.team import TeamModel, allocation_value
 from mocas_tools.errors import InputError
 from mocas_tools.progress import make_progress
-from mocas_tools.settings import check_settings, setting
+from mocas_tools.settings import SettingError, check_settings, setting
 
 CURVE_FILE = "training_curve.csv"
 CURVE_COLUMNS = ("timesteps", "ratio_to_oracle", "wall_s", "cpu_s")
@@ -84,8 +84,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         check_settings(self, "TrainConfig")
         if self.actor == "per-operator" and self.codec != "scores":
-            raise InputError(f"actor=per-operator outputs scores per operator; it needs codec=scores, "
-                             f"not {self.codec!r}")
+            # A SettingError, so that the CLI names the option (--actor) as typed.
+            raise SettingError("actor", self.actor, "outputs scores per operator; it needs "
+                               f"codec=scores (--codec scores), not {self.codec!r}", "TrainConfig")
 
     @classmethod
     def for_team(cls, operators: int = 2, cameras: int = 6, min_cameras: int = 1,
