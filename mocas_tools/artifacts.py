@@ -249,7 +249,8 @@ def verify_file(path: Path | str, required: bool = True) -> dict[str, Any] | Non
         if not required:
             return None
         raise InputError(f"{file_path}: not inside an awac artifact (no {MANIFEST} above it), so "
-                         "its sha256 cannot be checked; pass verify=False to load it unchecked")
+                         "its sha256 cannot be checked; the awac commands take only artifacts (from "
+                         "Python, verify=False loads it unchecked)")
     manifest = read_manifest(folder)
     relative = file_path.resolve().relative_to(folder).as_posix()
     if relative not in manifest["files"]:
