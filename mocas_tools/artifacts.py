@@ -389,12 +389,15 @@ class Artifact:
         return fingerprint(self.stage, self.stage_version, self.params, self.inputs)
 
     def is_complete(self) -> bool:
-        """True when the folder holds this exact artifact and every file verifies."""
+        """True when the folder holds this exact artifact and every file verifies
+        (the files are hashed only when the manifest is this artifact's)."""
         try:
-            manifest = verify(self.path, self.stage)
+            if read_manifest(self.path, self.stage).get("fingerprint") != self.fingerprint:
+                return False
+            verify(self.path, self.stage)
         except ArtifactError:
             return False
-        return manifest.get("fingerprint") == self.fingerprint
+        return True
 
     @contextmanager
     def lock(self) -> Iterator[None]:
@@ -516,8 +519,10 @@ def build(artifact: Artifact, fill: Callable[[ArtifactWriter], None], force: boo
         return artifact.path
     published_before = _manifest_digest_on_disk(artifact.path)
     with artifact.lock():
-        published_now = _manifest_digest_on_disk(artifact.path)
-        if (not force or published_now != published_before) and artifact.is_complete():
+        # Only another run's publication can have made it complete since the
+        # check above (without --force) or since this run was asked for (with it).
+        if _manifest_digest_on_disk(artifact.path) != published_before \
+                and artifact.is_complete():
             status(f"[dim]{artifact.stage}: made by another run meanwhile, reusing "
                    f"{artifact.path}[/dim]")
             return artifact.path
