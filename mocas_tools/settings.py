@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
@@ -78,7 +79,7 @@ def scalar_type(annotation: Any) -> tuple[type | None, bool]:
     annotation; (None, ...) for anything else (lists, dicts)."""
     allows_none = False
     origin = typing.get_origin(annotation)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, types.UnionType):
         arguments = [a for a in typing.get_args(annotation) if a is not type(None)]
         allows_none = len(arguments) < len(typing.get_args(annotation))
         if len(arguments) != 1:
@@ -128,20 +129,20 @@ def check_value(name: str, value: Any, info: Mapping[str, Any], owner: str = "")
     if isinstance(value, float) and not math.isfinite(value):
         raise SettingError(name, value, "must be a finite number", owner)
     low, high, below, above = info["minimum"], info["maximum"], info["below"], info["above"]
-    if above is not None and below is not None and not above < value < below:
-        raise SettingError(name, value, f"must be in ({_plain(above)}, {_plain(below)})", owner)
-    if above is not None and value <= above:
-        raise SettingError(name, value, f"must be > {_plain(above)}", owner)
-    if low is not None and below is not None and not low <= value < below:
-        raise SettingError(name, value, f"must be in [{_plain(low)}, {_plain(below)})", owner)
-    if low is not None and high is not None and not low <= value <= high:
-        raise SettingError(name, value, f"must be in [{_plain(low)}, {_plain(high)}]", owner)
-    if low is not None and value < low:
-        raise SettingError(name, value, f"must be >= {_plain(low)}", owner)
-    if high is not None and value > high:
-        raise SettingError(name, value, f"must be <= {_plain(high)}", owner)
-    if below is not None and value >= below:
-        raise SettingError(name, value, f"must be < {_plain(below)}", owner)
+    if ((low is None or value >= low) and (above is None or value > above)
+            and (high is None or value <= high) and (below is None or value < below)):
+        return
+    # The allowed interval: each end inclusive (minimum, maximum) or not (above, below).
+    lower = (low, "[", ">=") if low is not None else (above, "(", ">") if above is not None \
+        else None
+    upper = (high, "]", "<=") if high is not None else (below, ")", "<") if below is not None \
+        else None
+    if lower and upper:
+        reason = f"must be in {lower[1]}{_plain(lower[0])}, {_plain(upper[0])}{upper[1]}"
+    else:
+        bound, _, relation = lower or upper
+        reason = f"must be {relation} {_plain(bound)}"
+    raise SettingError(name, value, reason, owner)
 
 
 def _plain(number: float) -> str:
