@@ -39,7 +39,8 @@ from mocas_tools.errors import InputError
 
 # Modules whose import registers the built-in architectures.
 BUILTIN_MODULES = ("husformer.configs",)
-# What a checkpoint written before the registry (format version 1) holds.
+# The architecture of what was written before the registry: a checkpoint of
+# format version 1, a fit-apm metrics.json without a "model" key.
 LEGACY_ARCHITECTURE = "husformer"
 
 

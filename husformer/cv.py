@@ -29,6 +29,8 @@ import numpy as np
 import pandas as pd
 
 from husformer import baselines
+from husformer.architectures import LEGACY_ARCHITECTURE
+from husformer.fit_apm import FINAL_FOLDER
 from husformer.folds import Fold
 from mocas_tools.errors import InputError
 from mocas_tools.windows import LABELS, WindowSet
@@ -37,14 +39,11 @@ PROBABILITY_COLUMNS = [f"prob_{label}" for label in LABELS]
 OOF_COLUMNS = ["participant", "trial", "window", "label", "fold", *PROBABILITY_COLUMNS,
                "pred", "expected_cwl"]
 BASELINE_COLUMNS = {name: f"pred_{name}" for name in baselines.BASELINES}
-# What a metrics.json without a "model" key (written before the architecture
-# registry) holds.
-LEGACY_MODEL = "husformer"
 
 
 def model_name(metrics: dict[str, Any]) -> str:
     """The architecture whose results a fit-apm metrics.json holds."""
-    return str(metrics.get("model", LEGACY_MODEL))
+    return str(metrics.get("model", LEGACY_ARCHITECTURE))
 
 
 def model_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -165,7 +164,7 @@ def merge_folds(fold_folders: list[Path], folder: Path, expected_windows: pd.Dat
         shutil.copytree(fold_folder, folder / f"fold_{index}",
                         ignore=shutil.ignore_patterns("manifest.json"))
     if final_folder is not None:
-        shutil.copytree(final_folder, folder / "final",
+        shutil.copytree(final_folder, folder / FINAL_FOLDER,
                         ignore=shutil.ignore_patterns("manifest.json"))
     plot_curves([read_curves(f) for f in fold_folders], folder / "curves.png", settings.split)
     return summary

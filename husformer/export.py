@@ -30,6 +30,7 @@ FORMAT_VERSION = 2
 # Before the architecture registry: always a Husformer, no "architecture" key.
 LEGACY_FORMAT = "awac-husformer"
 LEGACY_FORMAT_VERSION = 1
+MODEL_FILE = "model.pt"  # a saved model's name in a fit-apm fold or final folder
 ONNX_OPSET = 17  # LayerNormalization is a single ONNX op from opset 17
 
 

@@ -24,7 +24,7 @@ FOLD_STAGE = "fit-apm-fold"
 FINAL_STAGE = "fit-apm-final"
 # Bump when the meaning of the outputs changes (2: architectures, final model).
 STAGE_VERSION = 2
-FINAL_FOLDER = "final"
+FINAL_FOLDER = "final"  # the final model's folder in the merged artifact (husformer.cv)
 
 
 def fit_apm(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,

@@ -29,13 +29,11 @@ import numpy as np
 import torch
 
 from husformer.base import WindowModel
-from husformer.export import export_onnx, load_model
+from husformer.export import MODEL_FILE, export_onnx, load_model
+from husformer.fit_apm import FINAL_FOLDER
 from mocas_tools.errors import InputError
 
 BACKENDS = ("auto", "onnx", "torch")
-MODEL_FILE = "model.pt"
-# Where a fit-apm artifact keeps its final model (husformer.fit_apm).
-FINAL_FOLDER = "final"
 
 
 class Predictor:

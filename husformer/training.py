@@ -36,7 +36,6 @@ from mocas_tools.errors import InputError
 from mocas_tools.progress import is_quiet
 from mocas_tools.windows import LABELS, WindowSet
 
-MODEL_FILE = "model.pt"
 # Lightning's start-up lines (which accelerators exist) say nothing about the
 # fit; they are dropped. Its "Tip:" lines advertise its cloud services.
 _LIGHTNING_NOISE = ("available:", "Tip:", "LOCAL_RANK:", "`Trainer.fit` stopped:",
@@ -203,7 +202,7 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
     from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 
     from husformer.datamodule import WindowDataModule
-    from husformer.export import save_model
+    from husformer.export import MODEL_FILE, save_model
     from husformer.lightning_module import APMModule, EpochWeights
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
@@ -291,7 +290,7 @@ def _train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder:
 
     from husformer.cv import read_curves
     from husformer.datamodule import WindowDataModule
-    from husformer.export import save_model
+    from husformer.export import MODEL_FILE, save_model
     from husformer.lightning_module import APMModule
 
     L.seed_everything(settings.seed, workers=True, verbose=False)

@@ -107,8 +107,6 @@ def check_golden(name: str, root: Path | str | None = None, backend: str = "auto
     return error
 
 
-FIT_APM_STAGE = "fit-apm"
-FINAL_FOLDER = "final"  # the final model's folder in a fit-apm artifact (husformer.fit_apm)
 SYNTHETIC_LICENCE = "synthetic data, MIT like the code"
 OWN_DATA_LICENCE = ("terms not stated: trained on recordings of people; ask the data's owner "
                     "before sharing it")
@@ -139,12 +137,13 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
     cohort, and to a note that the terms are unstated otherwise."""
     from husformer.cv import model_metrics, model_name
     from husformer.export import load_model, read_checkpoint
+    from husformer.fit_apm import FINAL_FOLDER, STAGE
     from mocas_tools.artifacts import listed_path, verify
     from mocas_tools.progress import status
     from mocas_tools.zoo import data_origin, input_manifest, is_synthetic, lineage
 
     folder = Path(apm_folder)
-    manifest = verify(folder, FIT_APM_STAGE)
+    manifest = verify(folder, STAGE)
     models = listed_models(manifest)
     part = FINAL_FOLDER if fold is None else f"fold_{fold}"
     if part not in models:
