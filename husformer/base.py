@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from husformer.config import DEFAULT_LABELS, ModelConfig, labels_field  # noqa: F401
+from husformer.config import ModelConfig, labels_field  # noqa: F401  (labels_field: for configs)
 from mocas_tools.errors import InputError
 
 # A channel whose training-set standard deviation is below this is constant:

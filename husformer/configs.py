@@ -57,10 +57,6 @@ class HusformerConfig(ModelConfig):
                              f"multiple of heads {self.heads}")
 
     # -- derived shapes ---------------------------------------------------
-    @property
-    def modality_names(self) -> list[str]:
-        return [m["name"] for m in self.modalities]
-
     def patch_length(self, modality: Mapping[str, Any]) -> int:
         """Samples per token in time mode (a short window is a single patch)."""
         return min(self.patch_samples, int(modality["samples"]))

@@ -6,7 +6,7 @@ its config as a dict, the run's settings as a dict, the focal weights), and
 the network is built from ``self.hparams``, so a Lightning checkpoint loads
 with ``weights_only=True``. Settings are the published ones by default: Adam
 at lr 1e-3, ReduceLROnPlateau on the validation loss, gradient clipping at 0.8
-(the Trainer's ``gradient_clip_val``, set by ``husformer.cv``).
+(the Trainer's ``gradient_clip_val``, set by ``husformer.training``).
 """
 
 from __future__ import annotations

@@ -68,8 +68,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from husformer.base import MIN_STD, InputNormaliser, WindowModel, count_parameters  # noqa: F401
-from husformer.configs import TOKEN_MODES, HusformerConfig  # noqa: F401
+from husformer.base import InputNormaliser, WindowModel, count_parameters  # noqa: F401
+from husformer.configs import HusformerConfig  # noqa: F401
 
 # The shapes the original code feeds Husformer for MOCAS (channels x samples).
 # The names are ours; only the shapes matter for parameter counts and speed.

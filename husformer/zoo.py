@@ -136,7 +136,7 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
     ``licence`` defaults to the synthetic data's licence for a simulated
     cohort, and to a note that the terms are unstated otherwise."""
     from husformer.cv import model_metrics, model_name
-    from husformer.export import load_model, read_checkpoint
+    from husformer.export import model_from_checkpoint, read_checkpoint
     from husformer.fit_apm import FINAL_FOLDER, STAGE
     from mocas_tools.artifacts import listed_path, verify
     from mocas_tools.progress import status
@@ -185,7 +185,8 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
                          f"the zoo records ({type(err).__name__}: {err})") from err
     dataset = input_manifest(folder, "dataset", "prepare")
     origin = data_origin(dataset)
-    info = read_checkpoint(model_path).get("info", {})
+    checkpoint = read_checkpoint(model_path)
+    info = checkpoint.get("info", {})
     trained_on = {
         **origin,
         "fold_train_participants": list(info.get("trained_on", [])),
@@ -200,7 +201,7 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
         if not is_synthetic(origin):
             status(f"[yellow]zoo: {name} was trained on {origin['data']}; its licence note reads "
                    f"{licence!r} (--licence states the terms)[/yellow]")
-    model = load_model(model_path)
+    model = model_from_checkpoint(checkpoint, str(model_path))
     shown = model.config.display_name  # "Husformer", "LF-LSTM", ...
     which = (f"the final model on all participants (CV over {metrics['folds']} folds, "
              f"{metrics['split']} split)" if fold is None else
