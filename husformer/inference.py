@@ -10,10 +10,11 @@ the predictor needs (architecture, modalities, shapes, rates, normalisation,
 labels) comes from the file; nothing is unpickled
 (``torch.load(..., weights_only=True)``) and nothing is re-derived.
 
-Backends: ``"onnx"`` runs the model in ONNX Runtime (about 6x faster than
-eager PyTorch for one window in bench/apm.py: its per-operator overhead is far
-lower, and one window is nearly all overhead); ``"torch"`` runs it eagerly; ``"auto"`` (the default)
-takes ONNX Runtime when it is installed and the export succeeds, else torch.
+Backends: ``"onnx"`` runs the model in ONNX Runtime (several times faster
+than eager PyTorch for one window: its per-operator overhead is far lower, and
+one window is nearly all overhead; docs/husformer.md has bench/apm.py's
+figures); ``"torch"`` runs it eagerly; ``"auto"`` (the default) takes ONNX
+Runtime when it is installed and the export succeeds, else torch.
 Both give the same probabilities within 1e-4 (tested).
 """
 

@@ -334,7 +334,6 @@ def recording_samples(recording, spec) -> dict[str, tuple[np.ndarray, np.ndarray
     """Each of a spec's modalities in a recording (a bag, as prepare reads
     it) as (log times in s, (n, channels) values): what a live system would
     push, for replaying a recording through the stream."""
-    from mocas_tools.errors import InputError
     from mocas_tools.sources import read_recording, topic_arrays
 
     read = read_recording(recording, spec.topics())

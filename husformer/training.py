@@ -167,8 +167,8 @@ def _threads(hardware: Hardware):
     threads_before = torch.get_num_threads()
     torch.set_num_threads(hardware.threads)
     try:
-        # The BLAS under scikit-learn too: its logistic regression took 15 s of
-        # CPU with the default threads on busy cores and 0.55 s with one (measured).
+        # The BLAS under scikit-learn too: its logistic regression baseline is
+        # many times slower with the default threads on busy cores (docs/fit-apm.md).
         with threadpool_limits(limits=hardware.threads):
             yield
     finally:

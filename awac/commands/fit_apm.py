@@ -72,10 +72,8 @@ def _settings(args: argparse.Namespace):
 
     from awac.cli import settings_values
 
-    model = getattr(args, "model", "husformer")
-    if model not in architectures.names():
-        raise InputError(f"--model {model}: no such APM architecture (known: "
-                         f"{', '.join(architectures.names())})")
+    # --model's choices are the registered names; absent unless given.
+    model = getattr(args, "model", FitSettings.model)
     options = {}
     for name in architectures.names():
         given = settings_values(architectures.get(name).config_class, args, prefix=f"{name}.")

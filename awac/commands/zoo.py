@@ -1,5 +1,6 @@
 """`awac zoo`: the shipped model zoo (mocas_tools.zoo): list, show, check, and the
-developer commands that add a fit-apm fold or a trained allocator to it."""
+developer commands that add a fit-apm model (its final model or a fold's) or a trained
+allocator to it."""
 
 from __future__ import annotations
 
