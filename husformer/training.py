@@ -175,6 +175,22 @@ def _threads(hardware: Hardware):
         torch.set_num_threads(threads_before)
 
 
+def _module(windows: WindowSet, settings: FitSettings, data, validated: bool = True):
+    """The LightningModule that trains on ``data``'s (a set-up
+    `husformer.datamodule.WindowDataModule`) training part: a new network of
+    the run's architecture, normalised and (for the focal loss) weighted by
+    that part."""
+    from husformer.lightning_module import APMModule
+
+    config = _window_config(windows, settings)
+    focal_alpha = (_focal_alpha(data.train_labels(), len(config["labels"]))
+                   if settings.loss == "focal" else None)
+    module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha,
+                       validated=validated)
+    module.net.set_normalisation(data.normalisation)
+    return module
+
+
 def _predict(network, loader) -> np.ndarray:
     """Class probabilities of a loader's windows, on the CPU, in evaluation mode."""
     import torch
@@ -203,18 +219,13 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
 
     from husformer.datamodule import WindowDataModule
     from husformer.export import MODEL_FILE, save_model
-    from husformer.lightning_module import APMModule, EpochWeights
+    from husformer.lightning_module import EpochWeights
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
     data = WindowDataModule(windows, fold.train, fold.val, fold.test,
                             batch_size=settings.batch_size, seed=settings.seed)
     data.setup("fit")
-    config = _window_config(windows, settings)
-    classes = len(config["labels"])
-    focal_alpha = (_focal_alpha(data.train_labels(), classes) if settings.loss == "focal"
-                   else None)
-    module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha)
-    module.net.set_normalisation(data.normalisation)
+    module = _module(windows, settings, data)
 
     checkpoint_dir = folder / "checkpoints.tmp"
     monitor, mode = ("val_f1", "max") if settings.select_by == "f1" else ("val_loss", "min")
@@ -291,19 +302,13 @@ def _train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder:
     from husformer.cv import read_curves
     from husformer.datamodule import WindowDataModule
     from husformer.export import MODEL_FILE, save_model
-    from husformer.lightning_module import APMModule
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
     everything = np.arange(len(windows))
     data = WindowDataModule(windows, everything, None, batch_size=settings.batch_size,
                             seed=settings.seed)
     data.setup("fit")
-    config = _window_config(windows, settings)
-    focal_alpha = (_focal_alpha(data.train_labels(), len(config["labels"]))
-                   if settings.loss == "focal" else None)
-    module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha,
-                       validated=False)
-    module.net.set_normalisation(data.normalisation)
+    module = _module(windows, settings, data, validated=False)
     trainer = _trainer(settings, hardware, folder, [], "final model", epochs,
                        -(-len(everything) // settings.batch_size))
     with redirect_stdout(sys.stderr):
