@@ -120,7 +120,6 @@ class Hardware:
 
     def __post_init__(self) -> None:
         check_settings(self)
-        self.devices = str(self.devices)
         if self.jobs == 0:
             self.jobs = _usable_cores() if self.accelerator == "cpu" else 1
         if self.distributed and self.jobs > 1:
