@@ -84,3 +84,23 @@ def test_library_callers_get_the_same_checks():
     check_values(Run, {"folds": 4})
     with pytest.raises(SettingError, match=r"width 3: no such setting \(known: folds"):
         check_values(Run, {"width": 3})
+
+
+@pytest.mark.parametrize("bounds, value, message", [
+    ({"above": 0, "below": 1}, 1.0, r"x 1.0: must be in \(0, 1\)"),
+    ({"above": 0, "below": 1}, 0.0, r"x 0.0: must be in \(0, 1\)"),
+    ({"minimum": 0, "maximum": 5}, -1.0, r"x -1.0: must be in \[0, 5\]"),
+    ({"maximum": 5}, 6.0, "x 6.0: must be <= 5"),
+    ({"below": 0.5}, 0.5, "x 0.5: must be < 0.5"),
+])
+def test_each_kind_of_bound_reads_as_its_interval(bounds, value, message):
+    @dataclass
+    class One:
+        x: float = setting(0.25, "a bounded number", **bounds)
+
+        def __post_init__(self):
+            check_settings(self)
+
+    assert One().x == 0.25
+    with pytest.raises(SettingError, match=message):
+        One(x=value)
