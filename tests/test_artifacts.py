@@ -221,3 +221,15 @@ def test_root_that_is_a_file_is_an_input_error(tmp_path):
     art = artifacts.plan(tmp_path / "root" / "datasets", "demo", "test-stage", 1, {"x": 1})
     with pytest.raises(ArtifactError, match="root: exists and is not a folder"):
         artifacts.build(art, _fill("x"))
+
+
+def test_another_artifact_at_the_path_is_told_apart_without_hashing_its_files(tmp_path,
+                                                                                monkeypatch):
+    path = artifacts.build(artifacts.plan(tmp_path, "demo", "test-stage", 1, {"x": 1}),
+                           _fill("hello"))
+    other = artifacts.Artifact(path, "test-stage", 1, {"x": 2})  # a user-chosen --out path
+    hashed = []
+    monkeypatch.setattr(artifacts, "sha256_file", lambda file: hashed.append(file) or "")
+    assert not other.is_complete() and hashed == []
+    monkeypatch.undo()
+    assert artifacts.Artifact(path, "test-stage", 1, {"x": 1}).is_complete()
