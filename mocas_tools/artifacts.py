@@ -243,15 +243,22 @@ def verify_file(path: Path | str, required: bool = True) -> dict[str, Any] | Non
     size and sha256. Returns that verified manifest. A file in no artifact is an
     InputError unless ``required`` is False (then None: the caller loads it
     unchecked, as asked)."""
-    file_path = Path(path)
-    folder = find_artifact(file_path)
+    # The artifact that holds the file where it is (its folders resolved, not
+    # the file itself: a listed file replaced by a link to another one fails
+    # its sha256 rather than being a file in no artifact, which verify=False
+    # would load unchecked); for a link from outside, the one holding its target.
+    file_path = Path(path).parent.resolve() / Path(path).name
+    folder = find_artifact(file_path.parent)
+    if folder is None and file_path.is_symlink():
+        file_path = file_path.resolve()
+        folder = find_artifact(file_path.parent)
     if folder is None:
         if not required:
             return None
-        raise InputError(f"{file_path}: not inside an awac artifact (no {MANIFEST} above it), so "
+        raise InputError(f"{path}: not inside an awac artifact (no {MANIFEST} above it), so "
                          "its sha256 cannot be checked; pass verify=False to load it unchecked")
     manifest = read_manifest(folder)
-    relative = file_path.resolve().relative_to(folder).as_posix()
+    relative = file_path.relative_to(folder).as_posix()
     if relative not in manifest["files"]:
         raise ArtifactError(f"{folder}: file {relative} is not listed in the manifest "
                             "(added after the stage ran?); refusing to load it")

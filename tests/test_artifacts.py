@@ -233,3 +233,17 @@ def test_another_artifact_at_the_path_is_told_apart_without_hashing_its_files(tm
     assert not other.is_complete() and hashed == []
     monkeypatch.undo()
     assert artifacts.Artifact(path, "test-stage", 1, {"x": 1}).is_complete()
+
+
+def test_a_listed_file_swapped_for_a_link_fails_its_check_even_unrequired(tmp_path):
+    path = artifacts.build(artifacts.plan(tmp_path, "demo", "test-stage", 1, {"x": 1}),
+                           _fill("hello"))
+    (tmp_path / "elsewhere.bin").write_bytes(b"\x00\x09")
+    (path / "sub" / "more.bin").unlink()
+    (path / "sub" / "more.bin").symlink_to(tmp_path / "elsewhere.bin")
+    for required in (True, False):
+        with pytest.raises(ArtifactError, match="sub/more.bin does not match its sha256"):
+            artifacts.verify_file(path / "sub" / "more.bin", required=required)
+    # A link from outside to a listed file is checked against that file's artifact.
+    (tmp_path / "link.bin").symlink_to(path / "data.txt")
+    assert artifacts.verify_file(tmp_path / "link.bin")["path"] == str(path)
