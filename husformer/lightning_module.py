@@ -137,13 +137,10 @@ class APMModule(L.LightningModule):
 
     def configure_optimizers(self):
         run = self.fit_settings
-        if run.optimizer == "adamw":
-            optimiser = torch.optim.AdamW(self.parameters(), lr=run.lr,
-                                          weight_decay=run.weight_decay)
-        else:
-            # Adam's weight decay is an L2 term in the gradient (0 by default, as published).
-            optimiser = torch.optim.Adam(self.parameters(), lr=run.lr,
-                                         weight_decay=run.weight_decay)
+        # Adam's weight decay is an L2 term in the gradient (0 by default, as
+        # published), AdamW's decoupled.
+        optimiser_class = torch.optim.AdamW if run.optimizer == "adamw" else torch.optim.Adam
+        optimiser = optimiser_class(self.parameters(), lr=run.lr, weight_decay=run.weight_decay)
         if not self.hparams.validated:
             return optimiser
         scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(

@@ -242,7 +242,8 @@ def test_label_smoothing_and_optimizer_options():
     optimiser = module.configure_optimizers()["optimizer"]
     assert isinstance(optimiser, torch.optim.AdamW)
     assert optimiser.param_groups[0]["weight_decay"] == 0.05
-    assert isinstance(_module()[0].configure_optimizers()["optimizer"], torch.optim.Adam)
+    # type, not isinstance: AdamW is a subclass of Adam in torch.
+    assert type(_module()[0].configure_optimizers()["optimizer"]) is torch.optim.Adam
     with pytest.raises(ValueError, match="optimizer"):
         _module(optimizer="sgd")
     with pytest.raises(ValueError, match=r"modality_dropout 1.0: must be in \[0, 1\)"):
