@@ -10,10 +10,11 @@ the predictor needs (architecture, modalities, shapes, rates, normalisation,
 labels) comes from the file; nothing is unpickled
 (``torch.load(..., weights_only=True)``) and nothing is re-derived.
 
-Backends: ``"onnx"`` runs the model in ONNX Runtime (about 6x faster than
-eager PyTorch for one window in bench/apm.py: its per-operator overhead is far
-lower, and one window is nearly all overhead); ``"torch"`` runs it eagerly; ``"auto"`` (the default)
-takes ONNX Runtime when it is installed and the export succeeds, else torch.
+Backends: ``"onnx"`` runs the model in ONNX Runtime (several times faster
+than eager PyTorch for one window: its per-operator overhead is far lower, and
+one window is nearly all overhead; docs/husformer.md has bench/apm.py's
+figures); ``"torch"`` runs it eagerly; ``"auto"`` (the default) takes ONNX
+Runtime when it is installed and the export succeeds, else torch.
 Both give the same probabilities within 1e-4 (tested).
 """
 
@@ -29,13 +30,11 @@ import numpy as np
 import torch
 
 from husformer.base import WindowModel
-from husformer.export import export_onnx, load_model
+from husformer.export import MODEL_FILE, export_onnx, load_model
+from husformer.fit_apm import FINAL_FOLDER
 from mocas_tools.errors import InputError
 
 BACKENDS = ("auto", "onnx", "torch")
-MODEL_FILE = "model.pt"
-# Where a fit-apm artifact keeps its final model (husformer.fit_apm).
-FINAL_FOLDER = "final"
 
 
 class Predictor:

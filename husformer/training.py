@@ -36,7 +36,6 @@ from mocas_tools.errors import InputError
 from mocas_tools.progress import is_quiet
 from mocas_tools.windows import LABELS, WindowSet
 
-MODEL_FILE = "model.pt"
 # Lightning's start-up lines (which accelerators exist) say nothing about the
 # fit; they are dropped. Its "Tip:" lines advertise its cloud services.
 _LIGHTNING_NOISE = ("available:", "Tip:", "LOCAL_RANK:", "`Trainer.fit` stopped:",
@@ -168,12 +167,28 @@ def _threads(hardware: Hardware):
     threads_before = torch.get_num_threads()
     torch.set_num_threads(hardware.threads)
     try:
-        # The BLAS under scikit-learn too: its logistic regression took 15 s of
-        # CPU with the default threads on busy cores and 0.55 s with one (measured).
+        # The BLAS under scikit-learn too: its logistic regression baseline is
+        # many times slower with the default threads on busy cores (docs/fit-apm.md).
         with threadpool_limits(limits=hardware.threads):
             yield
     finally:
         torch.set_num_threads(threads_before)
+
+
+def _module(windows: WindowSet, settings: FitSettings, data, validated: bool = True):
+    """The LightningModule that trains on ``data``'s (a set-up
+    `husformer.datamodule.WindowDataModule`) training part: a new network of
+    the run's architecture, normalised and (for the focal loss) weighted by
+    that part."""
+    from husformer.lightning_module import APMModule
+
+    config = _window_config(windows, settings)
+    focal_alpha = (_focal_alpha(data.train_labels(), len(config["labels"]))
+                   if settings.loss == "focal" else None)
+    module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha,
+                       validated=validated)
+    module.net.set_normalisation(data.normalisation)
+    return module
 
 
 def _predict(network, loader) -> np.ndarray:
@@ -203,19 +218,14 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
     from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 
     from husformer.datamodule import WindowDataModule
-    from husformer.export import save_model
-    from husformer.lightning_module import APMModule, EpochWeights
+    from husformer.export import MODEL_FILE, save_model
+    from husformer.lightning_module import EpochWeights
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
     data = WindowDataModule(windows, fold.train, fold.val, fold.test,
                             batch_size=settings.batch_size, seed=settings.seed)
     data.setup("fit")
-    config = _window_config(windows, settings)
-    classes = len(config["labels"])
-    focal_alpha = (_focal_alpha(data.train_labels(), classes) if settings.loss == "focal"
-                   else None)
-    module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha)
-    module.net.set_normalisation(data.normalisation)
+    module = _module(windows, settings, data)
 
     checkpoint_dir = folder / "checkpoints.tmp"
     monitor, mode = ("val_f1", "max") if settings.select_by == "f1" else ("val_loss", "min")
@@ -291,20 +301,14 @@ def _train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder:
 
     from husformer.cv import read_curves
     from husformer.datamodule import WindowDataModule
-    from husformer.export import save_model
-    from husformer.lightning_module import APMModule
+    from husformer.export import MODEL_FILE, save_model
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
     everything = np.arange(len(windows))
     data = WindowDataModule(windows, everything, None, batch_size=settings.batch_size,
                             seed=settings.seed)
     data.setup("fit")
-    config = _window_config(windows, settings)
-    focal_alpha = (_focal_alpha(data.train_labels(), len(config["labels"]))
-                   if settings.loss == "focal" else None)
-    module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha,
-                       validated=False)
-    module.net.set_normalisation(data.normalisation)
+    module = _module(windows, settings, data, validated=False)
     trainer = _trainer(settings, hardware, folder, [], "final model", epochs,
                        -(-len(everything) // settings.batch_size))
     with redirect_stdout(sys.stderr):

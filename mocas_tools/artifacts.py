@@ -243,16 +243,23 @@ def verify_file(path: Path | str, required: bool = True) -> dict[str, Any] | Non
     size and sha256. Returns that verified manifest. A file in no artifact is an
     InputError unless ``required`` is False (then None: the caller loads it
     unchecked, as asked)."""
-    file_path = Path(path)
-    folder = find_artifact(file_path)
+    # The artifact that holds the file where it is (its folders resolved, not
+    # the file itself: a listed file replaced by a link to another one fails
+    # its sha256 rather than being a file in no artifact, which verify=False
+    # would load unchecked); for a link from outside, the one holding its target.
+    file_path = Path(path).parent.resolve() / Path(path).name
+    folder = find_artifact(file_path.parent)
+    if folder is None and file_path.is_symlink():
+        file_path = file_path.resolve()
+        folder = find_artifact(file_path.parent)
     if folder is None:
         if not required:
             return None
-        raise InputError(f"{file_path}: not inside an awac artifact (no {MANIFEST} above it), so "
+        raise InputError(f"{path}: not inside an awac artifact (no {MANIFEST} above it), so "
                          "its sha256 cannot be checked; the awac commands take only artifacts (from "
                          "Python, verify=False loads it unchecked)")
     manifest = read_manifest(folder)
-    relative = file_path.resolve().relative_to(folder).as_posix()
+    relative = file_path.relative_to(folder).as_posix()
     if relative not in manifest["files"]:
         raise ArtifactError(f"{folder}: file {relative} is not listed in the manifest "
                             "(added after the stage ran?); refusing to load it")
@@ -390,12 +397,15 @@ class Artifact:
         return fingerprint(self.stage, self.stage_version, self.params, self.inputs)
 
     def is_complete(self) -> bool:
-        """True when the folder holds this exact artifact and every file verifies."""
+        """True when the folder holds this exact artifact and every file verifies
+        (the files are hashed only when the manifest is this artifact's)."""
         try:
-            manifest = verify(self.path, self.stage)
+            if read_manifest(self.path, self.stage).get("fingerprint") != self.fingerprint:
+                return False
+            verify(self.path, self.stage)
         except ArtifactError:
             return False
-        return manifest.get("fingerprint") == self.fingerprint
+        return True
 
     @contextmanager
     def lock(self) -> Iterator[None]:
@@ -517,8 +527,10 @@ def build(artifact: Artifact, fill: Callable[[ArtifactWriter], None], force: boo
         return artifact.path
     published_before = _manifest_digest_on_disk(artifact.path)
     with artifact.lock():
-        published_now = _manifest_digest_on_disk(artifact.path)
-        if (not force or published_now != published_before) and artifact.is_complete():
+        # Only another run's publication can have made it complete since the
+        # check above (without --force) or since this run was asked for (with it).
+        if _manifest_digest_on_disk(artifact.path) != published_before \
+                and artifact.is_complete():
             status(f"[dim]{artifact.stage}: made by another run meanwhile, reusing "
                    f"{artifact.path}[/dim]")
             return artifact.path
