@@ -230,6 +230,7 @@ def add_policy(name: str, allocator_artifact_folder: Path | str, *,
 
     folder = Path(allocator_artifact_folder)
     manifest = verify(folder, TRAIN_STAGE)
+    verified = {folder.resolve(): manifest}   # each artifact of the provenance is hashed once
     policy = load_policy(folder)
     learned = policy.algorithm
     try:
@@ -259,7 +260,7 @@ def add_policy(name: str, allocator_artifact_folder: Path | str, *,
         "timesteps": params.get("timesteps"), "n_envs": params.get("n_envs"),
         f"{learned}_seed": params.get("seed"), "reward": params.get("reward"),
         "train_allocator_fingerprint": manifest["fingerprint"],
-        "lineage": zoo.lineage(folder),
+        "lineage": zoo.lineage(folder, verified),
     }
     recorded = policy.config.get("hpm_fingerprint")
     if recorded is not None and recorded != hpm_fingerprint:
@@ -267,15 +268,16 @@ def add_policy(name: str, allocator_artifact_folder: Path | str, *,
                          f"artifact's manifest names HPM {hpm_fingerprint}")
     # Where the HPM came from, when its artifacts are in the same root (a
     # hand-written hpm.json has none); a present but corrupt one is an error.
-    hpm = zoo.input_manifest(folder, "hpm", "fit-hpm", required=False)
+    hpm = zoo.input_manifest(folder, "hpm", "fit-hpm", required=False, cache=verified)
     # allocator.train copies the HPM it trained on beside the policy.
     if hpm is not None and HPM_FILE in manifest["files"] and HPM_FILE in hpm["files"]:
         if manifest["files"][HPM_FILE]["sha256"] != hpm["files"][HPM_FILE]["sha256"]:
             raise InputError(f"{folder}: its hpm.json is not the hpm.json of the fit-hpm artifact "
                              f"{hpm['path']} (fingerprint {hpm_fingerprint}) it names")
-    dataset = zoo.input_manifest(hpm["path"], "dataset", "prepare", required=False) if hpm else None
+    dataset = (zoo.input_manifest(hpm["path"], "dataset", "prepare", required=False,
+                                  cache=verified) if hpm else None)
     if dataset is not None:
-        origin = zoo.data_origin(dataset)
+        origin = zoo.data_origin(dataset, verified)
         trained_on.update(origin)
     else:
         origin = {}

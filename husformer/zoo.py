@@ -144,6 +144,7 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
 
     folder = Path(apm_folder)
     manifest = verify(folder, STAGE)
+    verified = {folder.resolve(): manifest}   # each artifact of the provenance is hashed once
     models = listed_models(manifest)
     part = FINAL_FOLDER if fold is None else f"fold_{fold}"
     if part not in models:
@@ -183,8 +184,8 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise InputError(f"{folder}: metrics.json of the artifact or of {part} lacks what "
                          f"the zoo records ({type(err).__name__}: {err})") from err
-    dataset = input_manifest(folder, "dataset", "prepare")
-    origin = data_origin(dataset)
+    dataset = input_manifest(folder, "dataset", "prepare", cache=verified)
+    origin = data_origin(dataset, verified)
     checkpoint = read_checkpoint(model_path)
     info = checkpoint.get("info", {})
     trained_on = {
@@ -194,7 +195,7 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
         "fit_apm_fingerprint": manifest["fingerprint"],
         "fit_apm_params": {key: value for key, value in manifest["params"].items()
                            if isinstance(value, (int, float, str, bool, dict))},
-        "lineage": lineage(folder),
+        "lineage": lineage(folder, verified),
     }
     if licence is None:
         licence = SYNTHETIC_LICENCE if is_synthetic(origin) else OWN_DATA_LICENCE

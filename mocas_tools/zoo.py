@@ -243,13 +243,30 @@ def _artifact_root(folder: Path) -> Path | None:
     return None
 
 
-def find_input(artifact_folder: Path | str, fingerprint: str) -> dict[str, Any] | None:
+Verified = dict[Path, dict[str, Any]]
+
+
+def verified(folder: Path | str, cache: Verified | None = None) -> dict[str, Any]:
+    """``artifacts.verify(folder)``, once per folder for the calls that share
+    ``cache``: recording a zoo entry's provenance reaches the same artifacts
+    from several sides (its inputs, their origin, the lineage), and a dataset
+    can be gigabytes to hash."""
+    from mocas_tools.artifacts import verify
+
+    key = Path(folder).resolve()
+    if cache is None:
+        return verify(key)
+    if key not in cache:
+        cache[key] = verify(key)
+    return cache[key]
+
+
+def find_input(artifact_folder: Path | str, fingerprint: str,
+               cache: Verified | None = None) -> dict[str, Any] | None:
     """The verified manifest of the artifact with ``fingerprint`` in the same
     artifact root as ``artifact_folder`` (or beside it), or None when there is
     none. One that is there but does not verify, or whose manifest names
     another fingerprint than its folder, is an error."""
-    from mocas_tools.artifacts import verify
-
     folder = Path(artifact_folder).resolve()
     artifact_root = _artifact_root(folder)
     patterns = ([f"datasets/*-{fingerprint}", f"checkpoints/*/*-{fingerprint}",
@@ -258,7 +275,7 @@ def find_input(artifact_folder: Path | str, fingerprint: str) -> dict[str, Any] 
     candidates += sorted(folder.parent.glob(f"*-{fingerprint}"))
     for candidate in candidates:
         if candidate.is_dir() and (candidate / "manifest.json").is_file():
-            manifest = verify(candidate)
+            manifest = verified(candidate, cache)
             if manifest.get("fingerprint") != fingerprint:
                 raise InputError(f"{candidate}: its manifest's fingerprint "
                                  f"{manifest.get('fingerprint')} is not the {fingerprint} of its "
@@ -268,23 +285,21 @@ def find_input(artifact_folder: Path | str, fingerprint: str) -> dict[str, Any] 
 
 
 def input_manifest(artifact_folder: Path | str, key: str, stage: str,
-                   required: bool = True) -> dict[str, Any] | None:
+                   required: bool = True, cache: Verified | None = None) -> dict[str, Any] | None:
     """The verified manifest of the artifact that ``artifact_folder`` was made
     from under input ``key`` (a fingerprint in its manifest), looked up in the
     same artifact root (``ROOT/datasets``, ``ROOT/checkpoints/<kind>``,
     ``ROOT/reports``), so a zoo entry can record the data it came from. When
     it is not there: InputError, or None with ``required=False``; one that is
     there but does not verify, or is of another stage, is always an error."""
-    from mocas_tools.artifacts import verify
-
     folder = Path(artifact_folder).resolve()
-    manifest = verify(folder)
+    manifest = verified(folder, cache)
     fingerprint = manifest.get("inputs", {}).get(key)
     if not fingerprint:
         if not required:
             return None
         raise InputError(f"{folder}: its manifest records no input {key!r}")
-    found = find_input(folder, fingerprint)
+    found = find_input(folder, fingerprint, cache)
     if found is not None:
         if found.get("stage") != stage:
             raise InputError(f"{found['path']}: the {key} input of {folder} (fingerprint "
@@ -297,27 +312,25 @@ def input_manifest(artifact_folder: Path | str, key: str, stage: str,
                      "is not in the same artifact root; the zoo entry needs its provenance")
 
 
-def lineage(artifact_folder: Path | str) -> dict[str, Any]:
+def lineage(artifact_folder: Path | str, cache: Verified | None = None) -> dict[str, Any]:
     """What an artifact was made from, as far back as its inputs can be
     found: ``{"stage", "fingerprint", "inputs": {key: <the same for that
     artifact> | {"fingerprint": fp, "artifact": None}}}``. An input with no
     artifact in the root (a user's recordings folder by content, a
     hand-written hpm.json by its sha256, an artifact kept elsewhere) is
     recorded by its fingerprint alone."""
-    from mocas_tools.artifacts import verify
-
     def node(manifest: dict[str, Any]) -> dict[str, Any]:
         inputs = {}
         for key, fingerprint in sorted(manifest.get("inputs", {}).items()):
-            found = find_input(manifest["path"], fingerprint)
+            found = find_input(manifest["path"], fingerprint, cache)
             inputs[key] = node(found) if found else {"fingerprint": fingerprint, "artifact": None}
         return {"stage": manifest.get("stage"), "fingerprint": manifest.get("fingerprint"),
                 "inputs": inputs}
 
-    return node(verify(artifact_folder))
+    return node(verified(artifact_folder, cache))
 
 
-def data_origin(dataset: Mapping[str, Any]) -> dict[str, Any]:
+def data_origin(dataset: Mapping[str, Any], cache: Verified | None = None) -> dict[str, Any]:
     """The ``trained_on`` fields that say what a prepare artifact (its verified
     manifest) was made from: an ``awac simulate`` cohort (preset, seed,
     participants, when its artifact is in the same root), a user's recordings
@@ -332,7 +345,7 @@ def data_origin(dataset: Mapping[str, Any]) -> dict[str, Any]:
                               "dataset_fingerprint": dataset["fingerprint"]}
     if RECORDINGS_ARTIFACT_INPUT in inputs:
         fingerprint = inputs[RECORDINGS_ARTIFACT_INPUT]
-        cohort = find_input(dataset["path"], fingerprint)
+        cohort = find_input(dataset["path"], fingerprint, cache)
         if cohort is not None and cohort.get("stage") != "simulate":
             raise InputError(f"{cohort['path']}: the recordings of {dataset['path']} are a "
                              f"'{cohort.get('stage')}' artifact, expected 'simulate'")

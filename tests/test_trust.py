@@ -289,6 +289,29 @@ def test_zoo_add_allocator_records_the_recordings_behind_its_hpm(chain, tmp_path
     assert entry["licence"] == OWN_DATA_LICENCE
 
 
+def test_zoo_entries_hash_each_artifact_of_their_provenance_once(chain, tmp_path, monkeypatch):
+    """Inputs, data origin and lineage reach the same artifacts from several
+    sides; each is verified (hashed) once per entry, not once per side."""
+    from collections import Counter
+
+    from allocator.policy import add_policy
+    from husformer.zoo import add_fit_apm
+
+    hashed = Counter()
+    verify = artifacts.verify
+
+    def counting_verify(folder, *args, **kwargs):
+        hashed[Path(folder).resolve()] += 1
+        return verify(folder, *args, **kwargs)
+
+    monkeypatch.setattr(artifacts, "verify", counting_verify)
+    add_fit_apm("counted", chain.apm, 0, root=tmp_path / "zoo")
+    assert hashed[chain.dataset.resolve()] == 1 and hashed[chain.apm.resolve()] == 1, hashed
+    hashed.clear()
+    add_policy("counted-policy", chain.allocator, root=tmp_path / "zoo")
+    assert hashed[chain.dataset.resolve()] == 1 and hashed[chain.fixture_hpm.resolve()] == 1, hashed
+
+
 def test_zoo_add_apm_adds_only_what_the_manifest_lists(chain, tmp_path):
     from husformer.zoo import add_fit_apm
 
