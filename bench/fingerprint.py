@@ -22,29 +22,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-
-def ensure_cohort(cohort: Path) -> None:
-    if (cohort / "trials.csv").is_file():
-        return
-    print(f"generating the default cohort (seed 1) into {cohort} (once)", flush=True)
-    subprocess.run([sys.executable, "-m", "awac", "simulate", "--seed", "1", "--out", str(cohort),
-                    "--quiet"], check=True, cwd=REPO)
-
-
-def cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
+from common import REPO, cpu_seconds, ensure_cohort  # bench/common.py: a script's folder is on sys.path
 
 
 def timed(function) -> tuple[float, float]:
@@ -68,7 +51,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--prepare", action="store_true", help="also time prepare (minutes)")
     args = parser.parse_args()
-    ensure_cohort(args.cohort)
+    ensure_cohort(args.cohort, "--seed", "1")
 
     import pandas as pd
 

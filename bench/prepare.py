@@ -36,21 +36,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-
-def ensure_cohort(cohort: Path) -> None:
-    if (cohort / "trials.csv").is_file():
-        return
-    print(f"generating the default preset into {cohort} (once)", flush=True)
-    subprocess.run([sys.executable, "-m", "awac", "simulate", "--preset", "default", "--out",
-                    str(cohort), "--quiet"], check=True, cwd=REPO)
+from common import REPO, cpu_seconds, ensure_cohort  # bench/common.py: a script's folder is on sys.path
 
 
 def children_cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
+    return cpu_seconds(resource.RUSAGE_CHILDREN)
 
 
 def time_cli(cohort: Path, workers: int) -> tuple[float, float, int]:
@@ -180,7 +170,7 @@ def main() -> None:
     parser.add_argument("--generic-bags", type=int, default=3,
                         help="bags the (slow) generic decoder reads per repeat")
     args = parser.parse_args()
-    ensure_cohort(args.cohort)
+    ensure_cohort(args.cohort, "--preset", "default")
     from mocas_tools.spec import load_spec
 
     topics = load_spec("mocas").topics()
