@@ -12,7 +12,10 @@ a reader's output with the numbers and times put in.
 - BIDS physiology: ``*_physio.tsv.gz`` (no header row) with its JSON sidecar
   (SamplingFrequency, StartTime, Columns), ``*_events.tsv`` and a
   ``*_scans.tsv`` giving the scan's acq_time, per the BIDS specification.
-- OpenBCI GUI (v5) "Raw EXG Data" text files, as the GUI writes them.
+- OpenBCI GUI "Raw EXG Data" text files, as the GUI v5 writes them, and the
+  "Raw EEG Data" layouts of v4 (a zeros row where the names belong, ms
+  Timestamps) and v3 (no names, formatted time then unix ms last), per the
+  layouts of the GUI's own sample recordings.
 """
 
 from __future__ import annotations
@@ -309,25 +312,48 @@ def java_double(value: float) -> str:
 
 
 def write_openbci_txt(path: Path, seconds: int = 10, seed: int = 0, rate: int = 250,
-                      markers: dict[int, float] | None = None) -> OpenBciFile:
+                      markers: dict[int, float] | None = None,
+                      version: str = "v5") -> OpenBciFile:
     """A Cyton recording as the OpenBCI GUI v5 writes it: four %-lines, BrainFlow's column
     names, rows separated by ", " with Java's printing of doubles, the host's Timestamp
     in bursts of 4 samples, the formatted local time last. ``markers`` ({row: value}):
-    the column after Timestamp is the GUI's (v5.1) ``Marker Channel`` holding them."""
+    the column after Timestamp is the GUI's (v5.1) ``Marker Channel`` holding them.
+    ``version`` "v4": "Raw EEG Data", a row of zeros for the names, the Timestamp in
+    ms before the formatted time; "v3": "Raw EEG Data" and v3's %-lines, no names,
+    the index, EXG and accel, the formatted time and the Timestamp in ms."""
     rng = np.random.default_rng(seed)
     count = seconds * rate
-    exg = np.round(rng.normal(0, 50, (count, 8)), 6)
+    exg = np.round(rng.normal(0, 50, (count, 8)), 2 if version != "v5" else 6)
     accel = np.round(rng.uniform(-1, 1, (count, 3)), 3)
-    lines = ["%OpenBCI Raw EXG Data", "%Number of channels = 8", f"%Sample Rate = {rate} Hz",
-             "%Board = OpenBCI_GUI$BoardCytonSerial",
-             ", ".join(OPENBCI_COLUMNS[:-2] + (["Marker Channel"] if markers is not None
-                                               else ["Other"]) + OPENBCI_COLUMNS[-1:])]
     start = float(OPENBCI_START_S)
+    if version == "v5":
+        lines = ["%OpenBCI Raw EXG Data", "%Number of channels = 8",
+                 f"%Sample Rate = {rate} Hz", "%Board = OpenBCI_GUI$BoardCytonSerial",
+                 ", ".join(OPENBCI_COLUMNS[:-2] + (["Marker Channel"] if markers is not None
+                                                   else ["Other"]) + OPENBCI_COLUMNS[-1:])]
+    elif version == "v4":
+        lines = ["%OpenBCI Raw EEG Data", "%Number of channels = 8",
+                 f"%Sample Rate = {rate} Hz", "%Board = OpenBCI_GUI$BoardCytonSerial",
+                 ",".join(["0.0"] * 24)]
+    else:
+        lines = ["%OpenBCI Raw EEG Data", "%", f"%Sample Rate = {rate}.0 Hz",
+                 "%First Column = SampleIndex", "%Last Column = Timestamp",
+                 "%Other Columns = EEG data in microvolts followed by Accel Data (in G) "
+                 "interleaved with Aux Data"]
     for row in range(count):
         arrival = start + (row // 4 * 4 + 3) / rate if row >= 4 else start
-        numbers = [row % 256, *exg[row], *accel[row], *[0.0] * 10, round(arrival, 3),
-                   (markers or {}).get(row, 0.0)]
-        lines.append(", ".join([*map(java_double, numbers), "2024-05-14 16:31:05.125"]))
+        if version == "v5":
+            numbers = [row % 256, *exg[row], *accel[row], *[0.0] * 10, round(arrival, 3),
+                       (markers or {}).get(row, 0.0)]
+            lines.append(", ".join([*map(java_double, numbers), "2024-05-14 16:31:05.125"]))
+            continue
+        cells = [str(row % 256), *(f"{v:.2f}" for v in exg[row]), *(f"{v:.3f}" for v in accel[row])]
+        stamp_ms = str(round(arrival * 1000))
+        if version == "v4":
+            lines.append(", ".join(cells) + "," + ",".join(["0.0"] * 10)
+                         + f", {stamp_ms}, 16:31:05.125")
+        else:
+            lines.append(", ".join([*cells, "16:31:05.125", stamp_ms]))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     return OpenBciFile(path, float(rate), exg, accel)

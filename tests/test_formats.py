@@ -19,9 +19,9 @@ import pytest
 import pyedflib
 import pyxdf
 from formats_fixtures import (BIDS_ACQ_NS, BIDS_START_TIME, EDF_ANNOTATIONS, EDF_START_NS,
-                              EEG_OFFSET, NS, OPENBCI_START_NS, XDF_T0, XdfStream, edf_signals,
-                              lab_xdf_streams, write_bids_physio, write_edf, write_openbci_txt,
-                              write_xdf)
+                              EEG_OFFSET, NS, OPENBCI_START_NS, OPENBCI_START_S, XDF_T0,
+                              XdfStream, edf_signals, java_double, lab_xdf_streams,
+                              write_bids_physio, write_edf, write_openbci_txt, write_xdf)
 from test_inspect import by_name, inspect_json
 
 from awac.cli import main
@@ -449,6 +449,43 @@ def test_the_openbci_marker_channel_marks_trials(tmp_path, capsys):
     assert recording_markers(write_openbci_txt(tmp_path / "plain.txt", seconds=1).path) == {}
 
 
+@pytest.mark.parametrize("version", ["v4", "v3"])
+def test_openbci_gui_v4_and_v3_files_read_as_their_cells(tmp_path, version):
+    written = write_openbci_txt(tmp_path / "OpenBCI-RAW.txt", seconds=2, version=version)
+    recording = read_recording(written.path)
+    reference = pd.read_csv(written.path, comment="%", header=None, skipinitialspace=True)
+    # v4's row of zeros stands where the names belong.
+    reference = reference.iloc[1:].reset_index(drop=True) if version == "v4" else reference
+    assert len(reference) == len(written.exg)
+    for k in range(8):
+        topic = recording.topics[f"EXG Channel {k}"]
+        np.testing.assert_array_equal(topic.values[:, 0],
+                                      reference[1 + k].to_numpy(np.float32))
+    for k in range(3):
+        np.testing.assert_array_equal(recording.topics[f"Accel Channel {k}"].values[:, 0],
+                                      written.accel[:, k].astype(np.float32))
+    times = recording.topics["EXG Channel 0"].log_time_ns
+    # The ms Timestamp of row 0 (1715697065125 ms), then the rate's steps.
+    assert times[0] == OPENBCI_START_NS
+    np.testing.assert_array_equal(np.diff(times), NS // 250)
+    others = [name for name in recording.topics if name.startswith("Other")]
+    assert len(others) == (10 if version == "v4" else 0)
+    assert "Timestamp" not in recording.topics and "Sample Index" not in recording.topics
+
+
+def test_an_openbci_timestamp_going_back_is_a_note_not_the_sample_clock(tmp_path):
+    written = write_openbci_txt(tmp_path / "a.txt", seconds=2)
+    lines = written.path.read_text().splitlines()
+    cells = lines[105].split(", ")
+    cells[-3] = java_double(float(OPENBCI_START_S) - 5)
+    lines[105] = ", ".join(cells)
+    written.path.write_text("\n".join(lines) + "\n")
+    recording = read_recording(written.path)
+    assert any("goes back at line 106" in note for note in recording.notes), recording.notes
+    np.testing.assert_array_equal(np.diff(recording.topics["EXG Channel 0"].log_time_ns),
+                                  NS // 250)
+
+
 def test_bad_openbci_files_are_one_line_refusals(tmp_path):
     written = write_openbci_txt(tmp_path / "a.txt", seconds=1)
     lines = written.path.read_text().splitlines()
@@ -459,8 +496,11 @@ def test_bad_openbci_files_are_one_line_refusals(tmp_path):
                                                   *lines[8:]]))
     message = one_line_refusal(lambda: read_recording(tmp_path / "cell.txt"), "is not a number")
     assert "line 8: column EXG Channel 0" in message
-    (tmp_path / "v4.txt").write_text("%OpenBCI Raw EXG Data\n%Sample Rate = 250 Hz\n1, 2, 3\n")
-    one_line_refusal(lambda: read_recording(tmp_path / "v4.txt"), "not the GUI's column names")
+    (tmp_path / "few.txt").write_text("%OpenBCI Raw EXG Data\n%Sample Rate = 250 Hz\n1, 2, 3\n")
+    one_line_refusal(lambda: read_recording(tmp_path / "few.txt"), "leaves no EXG channel")
+    (tmp_path / "names.txt").write_text("%OpenBCI Raw EXG Data\n%Sample Rate = 250 Hz\n"
+                                        "Index, Ch 0\n1, 2\n")
+    one_line_refusal(lambda: read_recording(tmp_path / "names.txt"), "not the GUI's column names")
 
 
 # ---------------------------------------------------------------- markers -> trials

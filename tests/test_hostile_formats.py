@@ -381,11 +381,16 @@ def test_a_bids_physio_gzip_bomb_is_refused_within_the_memory_bound(tmp_path):
 # ---------------------------------------------------------------- OpenBCI GUI text
 
 def openbci_with(tmp: Path, header_rate: str | None = None, first_line_tail: str = "",
-                 cell: tuple[int, int, str] | None = None, stamp: str | None = None) -> Path:
+                 cell: tuple[int, int, str] | None = None, stamp: str | None = None,
+                 cut: tuple[int, int] | None = None) -> Path:
     """A GUI recording (the fixture's writer) with its rate line, a line after the
-    first made endless, a cell (line, column, text) or the first Timestamp replaced."""
+    first made endless, a cell (line, column, text) or the first Timestamp replaced, or
+    a line cut to its first cells (line, cells kept)."""
     path = write_openbci_txt(tmp / "OpenBCI-RAW.txt", seconds=1).path
     lines = path.read_text().split("\n")
+    if cut is not None:
+        row, kept = cut
+        lines[row] = ", ".join(lines[row].split(", ")[:kept])
     if header_rate is not None:
         lines[2] = f"%Sample Rate = {header_rate}"
     lines[1] += first_line_tail
@@ -413,6 +418,9 @@ HOSTILE_OPENBCI = {
                               "column 'EXG Channel 0': value 1e+39 at index 0"),
     "a Timestamp of 1e999999999": (dict(stamp="1e999999999"), "is not a unix time in seconds"),
     "a Timestamp of 1e300": (dict(stamp="1e300"), "is not a unix time in seconds"),
+    "a row cut short": (dict(cut=(40, 9)), "line 41 holds 9 cells, the column names 25"),
+    "a row of one cell": (dict(cut=(7, 1)), "line 8 holds 1 cells, the column names 25"),
+    "a row of extra cells": (dict(cell=(9, 3, "1, 2, 3")), "line 10 holds 27 cells"),
 }
 
 
