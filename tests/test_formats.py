@@ -91,7 +91,7 @@ def test_the_xdf_writer_is_read_by_pyxdf_as_written(tmp_path):
 
 def test_xdf_inspect_agrees_with_pyxdf(tmp_path, capsys):
     path = write_xdf(tmp_path / "s.xdf", lab_xdf_streams())
-    reference, _ = pyxdf.load_xdf(str(path), dejitter_timestamps=False)
+    reference, _ = pyxdf.load_xdf(str(path))       # its defaults, as the reader's
     entry, topics = inspected(capsys, path)
     assert entry["format"] == "xdf"
     assert list(topics) == [s["info"]["name"][0] for s in reference]
@@ -119,6 +119,30 @@ def test_xdf_clock_offsets_are_applied(tmp_path):
     assert eeg.log_time_ns[0] - round(streams[0].stamps[0] * NS) == pytest.approx(
         EEG_OFFSET * NS, abs=1)
     assert recording.topics["Markers"].values.shape == (5, 0)     # markers, not a signal
+
+
+def test_jittered_xdf_stamps_are_dejittered_as_pyxdf_does_by_default(tmp_path):
+    streams = lab_xdf_streams(seconds=8)
+    eeg = streams[0]
+    rng = np.random.default_rng(3)
+    # Every sample stamped, each off its sample clock by up to 2 ms (the host's jitter).
+    eeg.stamps = eeg.stamps + rng.uniform(-0.002, 0.002, len(eeg.stamps))
+    eeg.stamped_every = 1
+    path = write_xdf(tmp_path / "s.xdf", streams)
+    reference, _ = pyxdf.load_xdf(str(path))
+    recording = read_recording(path)
+    for stream in reference:
+        topic = recording.topics[stream["info"]["name"][0]]
+        assert len(topic.log_time_ns) == len(stream["time_stamps"])
+        np.testing.assert_array_equal(topic.log_time_ns,
+                                      np.round(stream["time_stamps"] * NS).astype(np.int64))
+    times = recording.topics["BioSemi"].log_time_ns
+    # Dejittered: one straight line, not the jittered stamps.
+    steps = np.diff(times)
+    assert steps.max() - steps.min() <= 2, (steps.min(), steps.max())
+    assert np.abs(times / NS - (eeg.stamps + EEG_OFFSET)).max() > 1e-3
+    effective = reference[0]["info"]["effective_srate"]
+    assert any(f"effective {effective:.6g} Hz" in note for note in recording.notes)
 
 
 def test_a_drifting_xdf_clock_is_mapped_by_its_offsets(tmp_path):

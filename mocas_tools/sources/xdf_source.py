@@ -11,15 +11,19 @@ topic of no values (one message per marker) whose labels (channel 0's
 text) mark trials (`mocas_tools.sources.markers`). The type ``awac
 inspect`` shows is ``xdf/<the stream's type>``.
 
-Times: each sample's LSL time stamp with the file's ClockOffset chunks
-applied (pyxdf's ``synchronize_clocks``: every stream on the clock of the
-computer that recorded), in ns. That clock is LSL's ``local_clock``,
-seconds since an arbitrary point (usually the recorder's boot), not unix
-time: the file header's ``datetime`` is only when recording began, to the
-second and not tied to that clock, so no unix time is made up from it. A
-trials table for an XDF recording gives its trials in this clock, as the
-markers do. Time stamps are not dejittered (the recorded stamps, offsets
-applied); an irregular stream (``nominal_srate`` 0) keeps its own times.
+Times: pyxdf.load_xdf's with its defaults, in ns: each sample's LSL time
+stamp with the file's ClockOffset chunks applied (``synchronize_clocks``:
+every stream on the clock of the computer that recorded; clock resets
+handled), and a regular stream's stamps dejittered (``dejitter_timestamps``:
+within each segment between breaks of a second or 500 samples, the
+least-squares line through the stamps, so sample k is at a + k * b). An
+irregular stream (``nominal_srate`` 0) keeps its own times. The note per
+stream gives pyxdf's ``effective_srate``. That clock is LSL's
+``local_clock``, seconds since an arbitrary point (usually the recorder's
+boot), not unix time: the file header's ``datetime`` is only when recording
+began, to the second and not tied to that clock, so no unix time is made up
+from it. A trials table for an XDF recording gives its trials in this clock,
+as the markers do.
 
 Before pyxdf reads the file its chunk structure is walked
 (`mocas_tools.sources.xdf_chunks`: pyxdf allocates by the lengths and counts
@@ -90,8 +94,8 @@ def is_compressed(path: Path) -> bool:
 
 
 def load_streams(path: Path, recover: bool = False) -> tuple[list[dict[str, Any]], list[str]]:
-    """pyxdf's streams of the file (clocks synchronised, not dejittered), and its
-    damage (refused unless ``recover``)."""
+    """pyxdf's streams of the file (load_xdf's defaults: clocks synchronised, regular
+    streams dejittered), and its damage (refused unless ``recover``)."""
     import pyxdf
 
     from mocas_tools.sources.xdf_chunks import Damage, intact_prefix, scan
@@ -139,8 +143,9 @@ def _load(pyxdf, path: Path, source) -> tuple[list[dict[str, Any]], list[str]]:
     logger.setLevel(logging.ERROR)
     logger.addHandler(damage)
     try:
-        streams, _ = pyxdf.load_xdf(source, synchronize_clocks=True,
-                                    dejitter_timestamps=False)
+        # pyxdf's defaults, named: the times are those its users get.
+        streams, _ = pyxdf.load_xdf(source, synchronize_clocks=True, handle_clock_resets=True,
+                                    dejitter_timestamps=True)
     except Exception as err:  # pyxdf raises assorted errors (and MemoryError) for damage
         # the chunk scan let through, e.g. a header without the fields it parses
         raise InputError(f"{path}: corrupt or truncated XDF file "
@@ -182,7 +187,9 @@ def _signal(name: str, stream: dict[str, Any], path: Path) -> DecodedTopic:
 def _note(name: str, info: dict[str, Any]) -> str:
     labels = channel_labels(info)
     rate = float(_field(info, "nominal_srate", "0"))
-    rate_text = "irregular" if rate == 0 else f"nominal {rate:g} Hz"
+    effective = info.get("effective_srate") or 0
+    rate_text = ("irregular" if rate == 0 else f"nominal {rate:g} Hz"
+                 + (f" (effective {float(effective):.6g} Hz)" if effective else ""))
     text = (f"stream {name}: {_field(info, 'channel_count', '?')} channel(s) "
             f"{_field(info, 'channel_format', '?')}, {rate_text}")
     return text + (f"; channels {', '.join(labels)}" if labels else "")
