@@ -185,6 +185,13 @@ HOSTILE_XDF = {
         lambda tmp: write(tmp / "a.xdf", xdf_header() + b"\x08" + struct.pack("<Q", 2**60)
                           + b"\x03\x00"),
         "declares 1152921504606846976 bytes, "),
+    "a chunk of 1000 bytes where 8 remain": (
+        lambda tmp: write(tmp / "a.xdf", xdf_header() + b"\x04" + struct.pack("<I", 1000)
+                          + struct.pack("<HI", 3, 1) + b"\x01\x02"),
+        "chunk 2 at byte 241 declares 1000 bytes, 8 remain in the file"),
+    "a samples chunk cut 5 bytes short": (
+        lambda tmp: write(tmp / "a.xdf", xdf_header() + samples_chunk(3, float_samples(3))[:-5]),
+        "declares 59 bytes, 54 remain in the file"),
     "2^40 float samples in one chunk": (
         lambda tmp: write(tmp / "a.xdf", xdf_header() + samples_chunk(2**40, float_samples(1))),
         "1099511627776 samples of 2 float32 channel(s) cannot fit"),
@@ -207,7 +214,8 @@ HOSTILE_XDF = {
     "a time stamp of inf": (
         lambda tmp: write(tmp / "a.xdf", xdf_header(1, "double64") + samples_chunk(
             1, b"\x08" + struct.pack("<dd", float("inf"), 1.0))),
-        "stream 'S': time stamp inf (index 0) is not a finite number of seconds"),
+        # pyxdf's dejittering (its default, the reader's) makes the line through it NaN.
+        "stream 'S': time stamp nan (index 0) is not a finite number of seconds"),
     "a double64 value past float32": (
         lambda tmp: write(tmp / "a.xdf", xdf_header(1, "double64") + samples_chunk(
             1, b"\x08" + struct.pack("<dd", 1.0, 1e300))),
