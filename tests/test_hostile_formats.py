@@ -290,7 +290,22 @@ HOSTILE_EDF = {
     "record duration 0": (dict(file_fields={"record_duration": "0"}),
                           "sample rate inf is not a number of Hz"),
     "record duration nan": (dict(file_fields={"record_duration": "nan"}), "Duration"),
+    "a record count of -5": (dict(file_fields={"records": "-5"}), "Number of Datarecords"),
+    "cut inside the signal headers": (dict(keep=0.02), "a read error occurred"),
+    "cut after the headers": (dict(keep=0.2), "Filesize"),
+    "a header size that is not the header's": (dict(file_fields={"header_bytes": "99999"}),
+                                               "Bytes Header"),
+    "-3 signals": (dict(file_fields={"signals": "-3"}), "number of signals"),
 }
+
+
+def test_edflibs_printed_findings_stay_out_of_stdout(tmp_path, capfd):
+    # EDFlib printf()s "filesize ... != ..." before refusing a file cut after its headers.
+    path = edf_with(tmp_path, keep=0.2)
+    capfd.readouterr()
+    with pytest.raises(InputError, match="Filesize"):
+        read_recording(path)
+    assert capfd.readouterr().out == ""
 
 
 def test_a_physical_range_at_float32s_edge_reads_finite(tmp_path):

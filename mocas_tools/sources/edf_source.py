@@ -12,7 +12,12 @@ wall-clock reading (a lab in another zone gives its trials in the same
 convention). EDF+ annotations (onset, duration, text) are a marker stream
 ``EDF Annotations`` (a topic of no values, one message per annotation).
 EDF+D and BDF+D (discontinuous: data records with gaps between them) are
-refused, as pyedflib gives no data record's own start.
+refused in one line before pyedflib opens them: EDFlib, which pyedflib
+wraps, does not read them (its own refusal is "the file is discontinuous"),
+and no reader here gives each data record's own start (MNE reads them as if
+continuous, each sample then at a wrong time), so their samples would have
+no true times. EDFbrowser's EDF+D to EDF+C converter splits such a file at
+its gaps into files that are read.
 
 Types, as ``awac inspect`` shows them: ``edf/signal`` (``bdf/signal``) and
 ``edf/annotations``. A spec names signals by label through ``columns``.
@@ -20,7 +25,11 @@ Types, as ``awac inspect`` shows them: ``edf/signal`` (``bdf/signal``) and
 
 from __future__ import annotations
 
-from collections.abc import Collection
+import ctypes
+import os
+import sys
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -53,6 +62,25 @@ def _reserved_field(path: Path) -> str:
     return header[192:236].decode("ascii", "replace").strip()
 
 
+@contextmanager
+def _c_stdout_silenced() -> Iterator[None]:
+    """File descriptor 1 pointed at /dev/null while EDFlib opens a file: for some damage
+    (a file shorter than its header declares) it prints its finding with C's printf
+    before refusing, which would land in the middle of ``awac inspect --json``'s output.
+    Its refusal itself comes back as the exception read below."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    quiet = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(quiet, 1)
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)  # C's buffered output goes to /dev/null, not later
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(quiet)
+
+
 class _EdfFile:
     """An open EDF/BDF file: its header, signals and annotations."""
 
@@ -62,11 +90,13 @@ class _EdfFile:
         self.path = path
         reserved = _reserved_field(path)
         if reserved.startswith(("EDF+D", "BDF+D")):
-            raise InputError(f"{path}: a discontinuous recording ({reserved[:5]}): "
-                             "its data records are not consecutive in time, which is not read "
-                             "(export it as EDF+C)")
+            raise InputError(f"{path}: a discontinuous recording ({reserved[:5]}), which "
+                             "EDFlib (pyedflib) does not read and no reader here times by its "
+                             "data records' starts; convert it to EDF+C (EDFbrowser's EDF+D "
+                             "to EDF+C converter splits it at its gaps)")
         try:
-            self.reader = pyedflib.EdfReader(str(path))
+            with _c_stdout_silenced():
+                self.reader = pyedflib.EdfReader(str(path))
         except Exception as err:  # OSError for what EDFlib checks; others for what it lets by
             reason = " ".join(str(err).split())
             reason = reason.split(": ", 1)[-1] if reason.startswith(str(path)) else reason
