@@ -404,6 +404,50 @@ def test_bids_sidecar_is_inherited_and_scans_are_optional(tmp_path):
     assert any("times count from the run's start" in note for note in recording.notes)
 
 
+def test_bids_events_are_inherited_the_nearest_winning_and_taken_in_onset_order(tmp_path):
+    run_ = write_bids_physio(tmp_path / "ds", events=False)
+    # A dataset-level events.tsv serves every run of the task that has none of its own.
+    (tmp_path / "ds" / "task-nback_events.tsv").write_text(
+        "onset\tduration\ttrial_type\n9.0\t1.0\tlate\n3.0\t2.0\tearly\n")
+    (tmp_path / "ds" / "task-other_events.tsv").write_text("onset\tduration\n1\t1\n")
+    recording = read_recording(run_.physio)
+    events = recording_markers(run_.physio)["events"]
+    assert events.labels == ["early", "late"]
+    np.testing.assert_array_equal(events.onset_ns, BIDS_ACQ_NS + np.array([3, 9]) * NS)
+    assert any("row 3 goes back in onset" in note for note in recording.notes), recording.notes
+    assert tmp_path / "ds" / "task-nback_events.tsv" in map(Path, recording_files(run_.physio))
+    # The run's own events.tsv is nearer: it wins.
+    (run_.physio.parent / "sub-01_task-nback_run-1_events.tsv").write_text(
+        "onset\tduration\tvalue\n4.0\tn/a\t7\n")
+    assert recording_markers(run_.physio)["events"].labels == ["7"]
+
+
+def test_a_run_of_several_recording_labels_gives_each_file_its_own_sidecar(tmp_path):
+    run_ = write_bids_physio(tmp_path / "ds", sidecar=False)
+    func = run_.physio.parent
+    eye = func / "sub-01_task-nback_run-1_recording-eye_physio.tsv.gz"
+    with gzip.open(eye, "wt") as handle:
+        handle.write("".join(f"{k}\t{k * 2}\n" for k in range(50)))
+    # One sidecar for the whole task, each file's own Columns and rate nearer.
+    (tmp_path / "ds" / "task-nback_physio.json").write_text(json.dumps(
+        {"SamplingFrequency": 100, "StartTime": BIDS_START_TIME}))
+    (func / "sub-01_task-nback_run-1_recording-cardresp_physio.json").write_text(json.dumps(
+        {"Columns": run_.columns}))
+    (func / "sub-01_task-nback_run-1_recording-eye_physio.json").write_text(json.dumps(
+        {"Columns": ["gaze_x", "gaze_y"], "SamplingFrequency": 500, "StartTime": 0.25}))
+    cardresp, eyes = read_recording(run_.physio), read_recording(eye)
+    assert list(cardresp.topics) == [*run_.columns, "events"]
+    assert list(eyes.topics) == ["gaze_x", "gaze_y", "events"]
+    np.testing.assert_array_equal(eyes.topics["gaze_y"].values[:, 0], np.arange(50) * 2.0)
+    start = BIDS_ACQ_NS + NS // 4
+    np.testing.assert_array_equal(eyes.topics["gaze_x"].log_time_ns,
+                                  start + np.arange(50) * (NS // 500))
+    assert cardresp.topics["cardiac"].log_time_ns[0] == BIDS_ACQ_NS + round(BIDS_START_TIME * NS)
+    # Both files share the run's events (events.tsv has no recording entity).
+    assert (recording_markers(eye)["events"].labels
+            == recording_markers(run_.physio)["events"].labels)
+
+
 def test_bad_bids_files_are_one_line_refusals(tmp_path):
     run_ = write_bids_physio(tmp_path / "a", sidecar=False)
     one_line_refusal(lambda: read_recording(run_.physio), "no JSON sidecar")

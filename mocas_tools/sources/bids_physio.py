@@ -16,7 +16,12 @@ Each column is one topic named as ``Columns`` names it (a spec names them
 through ``columns``), type ``bids/physio`` (``bids/stim``); ``n/a`` is NaN.
 The run's ``events.tsv`` (``onset``, ``duration`` in s from the same run
 start; ``trial_type``, else ``value``, as the label) is a marker stream
-``events`` (type ``bids/events``).
+``events`` (type ``bids/events``). It is found by the same inheritance: the
+nearest ``*_events.tsv`` whose entities are all the physio file's but
+``recording-`` (so every ``recording-<label>`` file of a run shares it, and a
+dataset's ``task-x_events.tsv`` serves the runs of task x without their own).
+Rows out of onset order are taken in onset order, with a note naming the
+first.
 
 Times: the run's start is the ``acq_time`` that the subject's (session's)
 ``*_scans.tsv`` gives the run's data file (the row whose file name begins
@@ -74,16 +79,16 @@ def _dataset_root(path: Path) -> Path:
     return path.parent
 
 
-def find_sidecars(path: Path) -> list[Path]:
-    """The JSON sidecars that apply to ``path``, farthest first (BIDS inheritance)."""
-    stem = path.name[:-len(".tsv.gz")]
-    entities, suffix = _entities(stem)
+def _inherited(path: Path, suffix: str, extension: str, entities: dict[str, str]) -> list[Path]:
+    """The ``*_<suffix><extension>`` files that apply to ``path`` by BIDS's inheritance
+    principle (in its folder or one above it up to the dataset root, their entities all
+    among ``entities``), farthest first."""
     root = _dataset_root(path)
     found = []
     folder = path.parent
     while True:
-        for candidate in sorted(folder.glob(f"*_{suffix}.json")):
-            theirs, their_suffix = _entities(candidate.name[:-len(".json")])
+        for candidate in sorted(folder.glob(f"*_{suffix}{extension}")):
+            theirs, their_suffix = _entities(candidate.name[:-len(extension)])
             if their_suffix == suffix and all(entities.get(k) == v for k, v in theirs.items()):
                 found.append(candidate)
         if folder == root or folder.parent == folder:
@@ -91,6 +96,12 @@ def find_sidecars(path: Path) -> list[Path]:
         folder = folder.parent
     # Nearer folders override farther ones; within a folder, more entities are nearer.
     return sorted(found, key=lambda p: (len(p.parents), len(p.name.split("_"))))
+
+
+def find_sidecars(path: Path) -> list[Path]:
+    """The JSON sidecars that apply to ``path``, farthest first (BIDS inheritance)."""
+    entities, suffix = _entities(path.name[:-len(".tsv.gz")])
+    return _inherited(path, suffix, ".json", entities)
 
 
 def sidecar(path: Path) -> dict[str, Any]:
@@ -204,15 +215,20 @@ def _read_table(path: Path, columns: list[str]) -> np.ndarray:
 
 
 def events_file(path: Path) -> Path | None:
-    candidate = path.parent / f"{_run_prefix(path)}_events.tsv"
-    return candidate if candidate.is_file() else None
+    """The run's events.tsv: the nearest ``*_events.tsv`` that BIDS's inheritance gives
+    the run (its entities all the physio file's but ``recording``; a dataset's
+    ``task-x_events.tsv`` at its root serves every run of task x without its own)."""
+    entities, _ = _entities(_run_prefix(path) + "_physio")
+    found = [file for file in _inherited(path, "events", ".tsv", entities) if file.is_file()]
+    return found[-1] if found else None
 
 
-def read_events(path: Path, start_ns: int) -> MarkerStream | None:
-    """The run's events.tsv as a marker stream (None when the run has none)."""
+def read_events(path: Path, start_ns: int) -> tuple[MarkerStream | None, list[str]]:
+    """The run's events.tsv as a marker stream (None when the run has none), and notes
+    on it."""
     file = events_file(path)
     if file is None:
-        return None
+        return None, []
     try:
         table = pd.read_csv(file, sep="\t", dtype=str, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError,
@@ -236,7 +252,14 @@ def read_events(path: Path, start_ns: int) -> MarkerStream | None:
     onset_ns = start_ns + seconds_to_ns(onsets.to_numpy(np.float64), str(file), "onset")
     duration_ns = np.where(durations < 0, -1, seconds_to_ns(
         durations.to_numpy(np.float64), str(file), "duration")).astype(np.int64)
-    return MarkerStream(EVENTS, onset_ns, labels, duration_ns)
+    # BIDS asks for rows sorted by onset but does not require it: events are instants
+    # with a label each, so their order is taken from their onsets (stable for ties).
+    order = np.argsort(onset_ns, kind="stable")
+    back = np.flatnonzero(np.diff(onset_ns) < 0)
+    notes = [f"{file.name}: row {int(back[0]) + 3} goes back in onset ({len(back)} row(s)): "
+             "the events are taken in onset order"] if len(back) else []
+    return MarkerStream(EVENTS, onset_ns[order], [labels[i] for i in order],
+                        duration_ns[order]), notes
 
 
 def read_bids_physio(path: Path | str, topics=None) -> tuple[Recording, MarkerStream | None]:
@@ -258,11 +281,11 @@ def read_bids_physio(path: Path | str, topics=None) -> tuple[Recording, MarkerSt
     values = finite_float32(values, str(path), "values")
     result = {name: DecodedTopic(name, times, values[:, [index]], kind)
               for index, name in enumerate(columns) if name in reading}
-    events = read_events(path, run_start)
+    events, event_notes = read_events(path, run_start)
     available = list(columns)
     if events is not None:
         available.append(EVENTS)
-        notes.append(f"events {events_file(path)}")
+        notes += [f"events {events_file(path)}", *event_notes]
         if wanted is None or EVENTS in wanted:
             result[EVENTS] = marker_topic(events)
             result[EVENTS].type_name = "bids/events"
