@@ -453,6 +453,49 @@ def test_non_finite_openbci_samples_stay_marked_not_made(tmp_path):
     assert np.isinf(values[0]) and np.isfinite(values[1:]).all()
 
 
+# ---------------------------------------------------------------- time columns out of order
+
+def _e4_with_lines(tmp: Path, name: str, edit) -> Path:
+    from exports_fixtures import write_e4_export
+
+    folder = tmp / "e4"
+    write_e4_export(folder, seconds=20, tags=4)
+    lines = (folder / name).read_text().splitlines()
+    (folder / name).write_text("\n".join(edit(lines)) + "\n")
+    return folder
+
+
+def _swapped(lines: list[str], row: int) -> list[str]:
+    """``lines`` with line ``row`` (1-based) and the next exchanged."""
+    lines = list(lines)
+    lines[row - 1], lines[row] = lines[row], lines[row - 1]
+    return lines
+
+
+def _csv_recording(tmp: Path, times: list[str]) -> Path:
+    path = tmp / "rec.csv"
+    path.write_text("timestamp,hr\n" + "".join(f"{t},{k}\n" for k, t in enumerate(times)))
+    return path
+
+
+TIME_GOING_BACK = {
+    # A sample clock that goes back is refused, naming the row: sorting would make up an order.
+    "a CSV time column": (lambda tmp: _csv_recording(tmp, ["1.0", "1.5", "1.25", "2.0"]),
+                          "column timestamp: row 4: time goes back 0.25 s"),
+    "E4 IBI.csv beat times": (lambda tmp: _e4_with_lines(tmp, "IBI.csv",
+                                                         lambda ls: _swapped(ls, 4)),
+                              "IBI.csv: column 1: row 5: time goes back"),
+    "E4 tags.csv": (lambda tmp: _e4_with_lines(tmp, "tags.csv", lambda ls: _swapped(ls, 2)),
+                    "tags.csv: row 3: time goes back"),
+}
+
+
+def test_a_repeated_csv_time_is_kept_for_the_alignment_to_count_as_a_duplicate(tmp_path):
+    path = _csv_recording(tmp_path, ["1.0", "1.5", "1.5", "2.0"])
+    topic = read_recording(path).topics["hr"]
+    np.testing.assert_array_equal(topic.log_time_ns, np.array([1.0, 1.5, 1.5, 2.0]) * 1e9)
+
+
 # ---------------------------------------------------------------- every table above
 
 HOSTILE_RECORDINGS = {
@@ -461,6 +504,7 @@ HOSTILE_RECORDINGS = {
     **{f"bids: {name}": case for name, case in HOSTILE_BIDS.items()},
     **{f"openbci: {name}": (lambda tmp, fields=fields: openbci_with(tmp, **fields), message)
        for name, (fields, message) in HOSTILE_OPENBCI.items()},
+    **{f"time going back: {name}": case for name, case in TIME_GOING_BACK.items()},
 }
 
 

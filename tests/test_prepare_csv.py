@@ -445,7 +445,9 @@ def test_session_csv_time_going_backwards(tmp_path):
     def swap(frame):
         frame.loc[[5, 6], "time_s"] = frame.loc[[6, 5], "time_s"].to_numpy()
         return frame
-    session_fails(tmp_path, swap, r"column eeg: time goes backwards at message 6")
+    # Refused by the reader, naming the file's row (frame row 6 is line 8).
+    session_fails(tmp_path, swap, r"column time_s: row 8: time goes back 0.03125 s from the "
+                  r"row before \(1 such row\(s\)\)")
 
 
 def test_session_csv_malformed_list_cell(tmp_path):

@@ -160,6 +160,20 @@ def parse_time_ns(cells: pd.Series, unit: str, where: str, first_row: int = 2) -
     return sign * (whole * scale + fraction_ns)
 
 
+def check_time_order(times_ns: np.ndarray, where: str, first_row: int = 2) -> np.ndarray:
+    """``times_ns`` of a sample clock (a time column, beat times), refused in one line
+    naming the row where it goes back: rows out of order are damage or two files run
+    together, and sorting them would make up an order. A repeated time is kept (the
+    alignment drops a repeat as a duplicate and counts it in the manifest)."""
+    back = np.flatnonzero(np.diff(times_ns) < 0)
+    if len(back):
+        row = int(back[0]) + 1
+        raise InputError(f"{where}: row {row + first_row}: time goes back "
+                         f"{(times_ns[row - 1] - times_ns[row]) / 1e9:g} s from the row before "
+                         f"({len(back)} such row(s)); rows must be in time order")
+    return times_ns
+
+
 def time_text_ns(text: str, unit: str, where: str, row: int) -> int:
     """One decimal time (a header's start time) as exact ns: `parse_time_ns` for a
     single cell, without a Series' fixed cost; the same rules and messages."""
@@ -246,8 +260,9 @@ def read_csv_recording(path: Path | str, time_column: str = "timestamp",
         if time_column not in frame.columns:
             raise InputError(f"{path}: no time column '{time_column}' (columns: "
                              f"{', '.join(frame.columns)}; the spec's time_column names it)")
-        time_ns = parse_time_ns(frame[time_column], time_unit, f"{path}: column {time_column}",
-                                first_row)
+        where = f"{path}: column {time_column}"
+        time_ns = check_time_order(parse_time_ns(frame[time_column], time_unit, where,
+                                                 first_row), where, first_row)
         return CsvRecording(time_ns, _signal_columns(frame, path, time_column, columns,
                                                      first_row))
     start_text, start_row = (start_time or "0"), 1

@@ -41,7 +41,8 @@ import pandas as pd
 from mocas_tools.decode import EMPTY, FLOAT32, FLOAT32_MULTI_ARRAY
 from mocas_tools.errors import InputError
 from mocas_tools.limits import DECOMPRESSION_ERRORS, check_declared, read_bounded, shown
-from mocas_tools.sources.csv_source import parse_time_ns, sample_times_ns, time_text_ns
+from mocas_tools.sources.csv_source import (check_time_order, parse_time_ns,
+                                            sample_times_ns, time_text_ns)
 from mocas_tools.sources import DecodedTopic, ReadOptions, Recording, RecordingInfo, wanted_keys
 
 PREFIX = "biosensors/empatica_e4/"
@@ -312,7 +313,8 @@ def parse_ibi_file(data: bytes, where: str) -> DecodedTopic:
     header = _cells(lines[0])
     start_ns = _start_ns(header[0], where, 1)
     beats = _sample_cells(lines, 1, 2, where)
-    offsets = parse_time_ns(beats[0], "s", f"{where}: column 1")
+    offsets = check_time_order(parse_time_ns(beats[0], "s", f"{where}: column 1"),
+                               f"{where}: column 1")
     intervals = _numbers(beats[[1]], 1, where)[:, 0]
     return DecodedTopic(entry.topic, start_ns + offsets, intervals.astype(np.float32)[:, None],
                         entry.type_name)
@@ -325,6 +327,7 @@ def parse_tags_file(data: bytes, where: str) -> DecodedTopic:
     times = _date_times_ns(cells) if lines else np.zeros(0, np.int64)
     if times is None:
         times = parse_time_ns(cells, "s", where, first_row=1)
+    times = check_time_order(np.asarray(times, np.int64), where, first_row=1)
     return DecodedTopic(TAGS_FILE.topic, np.asarray(times, np.int64),
                         np.zeros((len(lines), 0), np.float32), TAGS_FILE.type_name)
 
