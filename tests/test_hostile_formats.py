@@ -299,6 +299,22 @@ HOSTILE_EDF = {
 }
 
 
+@pytest.mark.parametrize("method", ["readSignal", "readAnnotations"])
+def test_an_edflib_error_reading_data_is_one_line_naming_the_file(tmp_path, monkeypatch,
+                                                                  method):
+    import pyedflib
+
+    path = write_edf(tmp_path / "a.edf", edf_signals(seconds=2), "edf+", [(0.5, 1.0, "x")])
+
+    def failing(*args, **kwargs):
+        raise OSError("read error: the file shrank\nwhile read")
+
+    monkeypatch.setattr(pyedflib.EdfReader, method, failing)
+    with pytest.raises(InputError, match=r"^\S+a\.edf: cannot read .*\(read error: the file "
+                                         r"shrank while read\)$"):
+        read_recording(path)
+
+
 def test_edflibs_printed_findings_stay_out_of_stdout(tmp_path, capfd):
     # EDFlib printf()s "filesize ... != ..." before refusing a file cut after its headers.
     path = edf_with(tmp_path, keep=0.2)

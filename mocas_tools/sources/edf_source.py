@@ -103,6 +103,15 @@ class _EdfFile:
             raise InputError(f"{path}: not a readable EDF/BDF file "
                              f"({(reason or type(err).__name__)[:REASON_CHARS]})") from err
 
+    def _read(self, what: str, call):
+        """``call()``'s result; EDFlib's error reading the data (the file changed or
+        cut since it was opened) as a one-line refusal naming the file."""
+        try:
+            return call()
+        except (OSError, ValueError, RuntimeError) as err:
+            raise InputError(f"{self.path}: cannot read {what} "
+                             f"({' '.join(str(err).split())[:REASON_CHARS]})") from err
+
     def __enter__(self) -> _EdfFile:
         return self
 
@@ -130,7 +139,7 @@ class _EdfFile:
             rate = float("inf")
         # Samples per record over the record duration.
         rate = check_rate(rate, str(self.path), f"signal {shown(name)}: sample rate")
-        values = self.reader.readSignal(index)
+        values = self._read(f"signal {shown(name)}", lambda: self.reader.readSignal(index))
         prefix = "bdf" if self.file_type.startswith("BDF") else "edf"
         # A physical range beyond float32's (e.g. 1e300) scales finite samples past it.
         values = finite_float32(values, str(self.path), f"signal {shown(name)}")
@@ -140,7 +149,7 @@ class _EdfFile:
     def annotations(self, start_ns: int) -> MarkerStream | None:
         if not self.file_type.endswith("+"):
             return None
-        onsets, durations, texts = self.reader.readAnnotations()
+        onsets, durations, texts = self._read("the annotations", self.reader.readAnnotations)
         onset_ns = start_ns + seconds_to_ns(onsets, str(self.path), "annotation onset")
         # EDFlib gives -1 for an annotation without a duration.
         duration_ns = np.where(np.asarray(durations) < 0, -1, seconds_to_ns(

@@ -169,8 +169,9 @@ def parse_header(path: Path) -> tuple[dict[str, str], list[str], int]:
     if not _is_number(columns[0]):
         raise InputError(f"{path}: line {row + 1} is not the GUI's column names (no "
                          "'EXG Channel 0') nor a sample")
-    # GUI v4 wrote a row of zeros where the names belong: it is no sample.
-    placeholder = all(_is_number(cell) and float(cell) == 0 for cell in columns)
+    # GUI v4 (its %Board line tells it from v3) wrote a row of zeros where the names
+    # belong: it is no sample.
+    placeholder = "board" in header and all(_is_number(c) and float(c) == 0 for c in columns)
     first = row + 1 if placeholder else row
     if first >= len(lines):
         raise InputError(f"{path}: no samples after the %-header lines")
