@@ -145,6 +145,29 @@ def test_jittered_xdf_stamps_are_dejittered_as_pyxdf_does_by_default(tmp_path):
     assert any(f"effective {effective:.6g} Hz" in note for note in recording.notes)
 
 
+def test_the_xdf_minimal_example_layout_reads_as_pyxdf_reads_it(tmp_path):
+    # The layout of xdf-modules/example-files' minimal.xdf as its minimal.md describes it:
+    # an int16 and a string stream, both nominally 10 Hz, stamped 5.1 .. 5.9, with two
+    # clock offsets; a regular string stream is dejittered too (pyxdf's default).
+    stamps = np.round(5.1 + np.arange(9) / 10, 10)
+    rows = np.array([[192, 255, 238]] + [[10 + k, 20 + k, 30 + k] for k in (2, 3, 4, 5)] * 2,
+                    np.int16)
+    offsets = [(50979.76, -0.01), (50979.86, -0.02)]
+    words = [["<info/>"]] + [[w] for w in ("Hello", "World", "from", "LSL")] * 2
+    path = write_xdf(tmp_path / "minimal.xdf", [
+        XdfStream("SendDataC", "EEG", "int16", 10.0, stamps, rows, clock_offsets=offsets),
+        XdfStream("SendDataString", "StringMarker", "string", 10.0, stamps, words,
+                  clock_offsets=offsets)], chunk_samples=4)
+    reference, _ = pyxdf.load_xdf(str(path))
+    recording = read_recording(path)
+    for stream in reference:
+        topic = recording.topics[stream["info"]["name"][0]]
+        np.testing.assert_array_equal(topic.log_time_ns,
+                                      np.round(stream["time_stamps"] * NS).astype(np.int64))
+    np.testing.assert_array_equal(recording.topics["SendDataC"].values, rows)
+    assert recording_markers(path)["SendDataString"].labels == [w for w, in words]
+
+
 def test_a_drifting_xdf_clock_is_mapped_by_its_offsets(tmp_path):
     streams = lab_xdf_streams(seconds=10)
     eeg = streams[0]
