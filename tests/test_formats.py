@@ -7,6 +7,7 @@ the specification and checked against pyxdf here; EDF/BDF by pyedflib)."""
 
 from __future__ import annotations
 
+import gzip
 import importlib.util
 import json
 import re
