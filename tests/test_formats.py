@@ -30,6 +30,7 @@ from mocas_tools.errors import InputError
 from mocas_tools.prepare import PrepareOptions, prepare
 from mocas_tools.sources import read_recording, recording_files, source_for
 from mocas_tools.sources.markers import recording_markers
+from mocas_tools.sources.naming import unique_names
 from mocas_tools.spec import load_spec
 from mocas_tools.windows import read_windows
 
@@ -314,6 +315,36 @@ def test_edf_windows_are_pyedflibs_samples(tmp_path, kind):
                                   samples_in(eeg_times, eeg, start, end))
     np.testing.assert_array_equal(windows_as_samples(windows, "resp", 1),
                                   samples_in(resp_times, resp, start, end))
+
+
+# pyedflib's own test recordings, as its package installs them (nothing is copied here).
+PYEDFLIB_FILES = sorted((Path(pyedflib.__file__).parent / "tests" / "data").glob("*.[eb]df"))
+
+
+@pytest.mark.skipif(not PYEDFLIB_FILES, reason="pyedflib installed without its test data")
+@pytest.mark.parametrize("path", PYEDFLIB_FILES, ids=lambda path: path.name)
+def test_pyedflibs_own_test_files_read_as_pyedflib_reads_them(path):
+    recording = read_recording(path)
+    annotations = recording_markers(path).get("EDF Annotations")
+    with pyedflib.EdfReader(str(path)) as reference:
+        plus = reference.filetype in (pyedflib.FILETYPE_EDFPLUS, pyedflib.FILETYPE_BDFPLUS)
+        names = unique_names([label.strip() for label in reference.getSignalLabels()])
+        # EDF+'s annotations are a marker stream after the signals (a plain EDF's signal
+        # labelled "EDF Annotations", as test_legacy.edf has, is a signal like the others).
+        assert recording.available == names + (["EDF Annotations"] if plus else [])
+        start = recording.topics[names[0]].log_time_ns[0]
+        for index, name in enumerate(names):
+            topic, samples = recording.topics[name], reference.readSignal(index)
+            np.testing.assert_array_equal(topic.values[:, 0], samples.astype(np.float32))
+            rate = reference.getSampleFrequency(index)
+            expected = start + np.round(np.arange(len(samples)) * (NS / rate)).astype(np.int64)
+            np.testing.assert_array_equal(topic.log_time_ns, expected)
+        onsets, _, texts = reference.readAnnotations()
+    if plus:
+        assert annotations.labels == list(texts)
+        np.testing.assert_allclose((annotations.onset_ns - start) / NS, onsets, atol=1e-6)
+    else:
+        assert annotations is None
 
 
 def test_an_edf_plus_subsecond_start_is_the_first_records_time_stamp(tmp_path):
