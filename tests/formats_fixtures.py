@@ -347,7 +347,8 @@ def write_openbci_txt(path: Path, seconds: int = 10, seed: int = 0, rate: int = 
                        (markers or {}).get(row, 0.0)]
             lines.append(", ".join([*map(java_double, numbers), "2024-05-14 16:31:05.125"]))
             continue
-        cells = [str(row % 256), *(f"{v:.2f}" for v in exg[row]), *(f"{v:.3f}" for v in accel[row])]
+        cells = [str(row % 256), *(f"{v:.2f}" for v in exg[row]),
+                 *(f"{v:.3f}" for v in accel[row])]
         stamp_ms = str(round(arrival * 1000))
         if version == "v4":
             lines.append(", ".join(cells) + "," + ",".join(["0.0"] * 10)
