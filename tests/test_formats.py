@@ -594,6 +594,9 @@ def test_openbci_gui_v4_and_v3_files_read_as_their_cells(tmp_path, version):
     others = [name for name in recording.topics if name.startswith("Other")]
     assert len(others) == (10 if version == "v4" else 0)
     assert "Timestamp" not in recording.topics and "Sample Index" not in recording.topics
+    assert any("no column names (GUI v4 or before)" in note for note in recording.notes)
+    v5 = read_recording(write_openbci_txt(tmp_path / "v5.txt", seconds=1).path)
+    assert not any("no column names" in note for note in v5.notes)
 
 
 def test_an_openbci_timestamp_going_back_is_a_note_not_the_sample_clock(tmp_path):

@@ -292,6 +292,9 @@ def read_openbci_txt(path: Path | str, topics=None) -> Recording:
                                *(["Timestamp"] if "Timestamp" in names else [])]))
     frame = _rows(path, skip, names, used)
     notes = [f"board {header.get('board', 'unknown')}, {rate:g} Hz (the header's rate)"]
+    if "EXG Channel 0" not in _cells(_head(path, skip)[-1]):
+        notes.append("no column names (GUI v4 or before): the columns are named as GUI v5 "
+                     "names them, from the first sample's cells")
     start_ns, stamps = 0, None
     if "Timestamp" in frame.columns and len(frame):
         stamps = frame["Timestamp"].str.strip()
