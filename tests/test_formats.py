@@ -7,6 +7,7 @@ the specification and checked against pyxdf here; EDF/BDF by pyedflib)."""
 
 from __future__ import annotations
 
+import gzip
 import importlib.util
 import json
 import re
@@ -19,9 +20,9 @@ import pytest
 import pyedflib
 import pyxdf
 from formats_fixtures import (BIDS_ACQ_NS, BIDS_START_TIME, EDF_ANNOTATIONS, EDF_START_NS,
-                              EEG_OFFSET, NS, OPENBCI_START_NS, XDF_T0, XdfStream, edf_signals,
-                              lab_xdf_streams, write_bids_physio, write_edf, write_openbci_txt,
-                              write_xdf)
+                              EEG_OFFSET, NS, OPENBCI_START_NS, OPENBCI_START_S, XDF_T0,
+                              XdfStream, edf_signals, java_double, lab_xdf_streams,
+                              write_bids_physio, write_edf, write_openbci_txt, write_xdf)
 from test_inspect import by_name, inspect_json
 
 from awac.cli import main
@@ -29,6 +30,7 @@ from mocas_tools.errors import InputError
 from mocas_tools.prepare import PrepareOptions, prepare
 from mocas_tools.sources import read_recording, recording_files, source_for
 from mocas_tools.sources.markers import recording_markers
+from mocas_tools.sources.naming import unique_names
 from mocas_tools.spec import load_spec
 from mocas_tools.windows import read_windows
 
@@ -91,7 +93,7 @@ def test_the_xdf_writer_is_read_by_pyxdf_as_written(tmp_path):
 
 def test_xdf_inspect_agrees_with_pyxdf(tmp_path, capsys):
     path = write_xdf(tmp_path / "s.xdf", lab_xdf_streams())
-    reference, _ = pyxdf.load_xdf(str(path), dejitter_timestamps=False)
+    reference, _ = pyxdf.load_xdf(str(path))       # its defaults, as the reader's
     entry, topics = inspected(capsys, path)
     assert entry["format"] == "xdf"
     assert list(topics) == [s["info"]["name"][0] for s in reference]
@@ -119,6 +121,53 @@ def test_xdf_clock_offsets_are_applied(tmp_path):
     assert eeg.log_time_ns[0] - round(streams[0].stamps[0] * NS) == pytest.approx(
         EEG_OFFSET * NS, abs=1)
     assert recording.topics["Markers"].values.shape == (5, 0)     # markers, not a signal
+
+
+def test_jittered_xdf_stamps_are_dejittered_as_pyxdf_does_by_default(tmp_path):
+    streams = lab_xdf_streams(seconds=8)
+    eeg = streams[0]
+    rng = np.random.default_rng(3)
+    # Every sample stamped, each off its sample clock by up to 2 ms (the host's jitter).
+    eeg.stamps = eeg.stamps + rng.uniform(-0.002, 0.002, len(eeg.stamps))
+    eeg.stamped_every = 1
+    path = write_xdf(tmp_path / "s.xdf", streams)
+    reference, _ = pyxdf.load_xdf(str(path))
+    recording = read_recording(path)
+    for stream in reference:
+        topic = recording.topics[stream["info"]["name"][0]]
+        assert len(topic.log_time_ns) == len(stream["time_stamps"])
+        np.testing.assert_array_equal(topic.log_time_ns,
+                                      np.round(stream["time_stamps"] * NS).astype(np.int64))
+    times = recording.topics["BioSemi"].log_time_ns
+    # Dejittered: one straight line, not the jittered stamps.
+    steps = np.diff(times)
+    assert steps.max() - steps.min() <= 2, (steps.min(), steps.max())
+    assert np.abs(times / NS - (eeg.stamps + EEG_OFFSET)).max() > 1e-3
+    effective = reference[0]["info"]["effective_srate"]
+    assert any(f"effective {effective:.6g} Hz" in note for note in recording.notes)
+
+
+def test_the_xdf_minimal_example_layout_reads_as_pyxdf_reads_it(tmp_path):
+    # The layout of xdf-modules/example-files' minimal.xdf as its minimal.md describes it:
+    # an int16 and a string stream, both nominally 10 Hz, stamped 5.1 .. 5.9, with two
+    # clock offsets; a regular string stream is dejittered too (pyxdf's default).
+    stamps = np.round(5.1 + np.arange(9) / 10, 10)
+    rows = np.array([[192, 255, 238]] + [[10 + k, 20 + k, 30 + k] for k in (2, 3, 4, 5)] * 2,
+                    np.int16)
+    offsets = [(50979.76, -0.01), (50979.86, -0.02)]
+    words = [["<info/>"]] + [[w] for w in ("Hello", "World", "from", "LSL")] * 2
+    path = write_xdf(tmp_path / "minimal.xdf", [
+        XdfStream("SendDataC", "EEG", "int16", 10.0, stamps, rows, clock_offsets=offsets),
+        XdfStream("SendDataString", "StringMarker", "string", 10.0, stamps, words,
+                  clock_offsets=offsets)], chunk_samples=4)
+    reference, _ = pyxdf.load_xdf(str(path))
+    recording = read_recording(path)
+    for stream in reference:
+        topic = recording.topics[stream["info"]["name"][0]]
+        np.testing.assert_array_equal(topic.log_time_ns,
+                                      np.round(stream["time_stamps"] * NS).astype(np.int64))
+    np.testing.assert_array_equal(recording.topics["SendDataC"].values, rows)
+    assert recording_markers(path)["SendDataString"].labels == [w for w, in words]
 
 
 def test_a_drifting_xdf_clock_is_mapped_by_its_offsets(tmp_path):
@@ -268,6 +317,36 @@ def test_edf_windows_are_pyedflibs_samples(tmp_path, kind):
                                   samples_in(resp_times, resp, start, end))
 
 
+# pyedflib's own test recordings, as its package installs them (nothing is copied here).
+PYEDFLIB_FILES = sorted((Path(pyedflib.__file__).parent / "tests" / "data").glob("*.[eb]df"))
+
+
+@pytest.mark.skipif(not PYEDFLIB_FILES, reason="pyedflib installed without its test data")
+@pytest.mark.parametrize("path", PYEDFLIB_FILES, ids=lambda path: path.name)
+def test_pyedflibs_own_test_files_read_as_pyedflib_reads_them(path):
+    recording = read_recording(path)
+    annotations = recording_markers(path).get("EDF Annotations")
+    with pyedflib.EdfReader(str(path)) as reference:
+        plus = reference.filetype in (pyedflib.FILETYPE_EDFPLUS, pyedflib.FILETYPE_BDFPLUS)
+        names = unique_names([label.strip() for label in reference.getSignalLabels()])
+        # EDF+'s annotations are a marker stream after the signals (a plain EDF's signal
+        # labelled "EDF Annotations", as test_legacy.edf has, is a signal like the others).
+        assert recording.available == names + (["EDF Annotations"] if plus else [])
+        start = recording.topics[names[0]].log_time_ns[0]
+        for index, name in enumerate(names):
+            topic, samples = recording.topics[name], reference.readSignal(index)
+            np.testing.assert_array_equal(topic.values[:, 0], samples.astype(np.float32))
+            rate = reference.getSampleFrequency(index)
+            expected = start + np.round(np.arange(len(samples)) * (NS / rate)).astype(np.int64)
+            np.testing.assert_array_equal(topic.log_time_ns, expected)
+        onsets, _, texts = reference.readAnnotations()
+    if plus:
+        assert annotations.labels == list(texts)
+        np.testing.assert_allclose((annotations.onset_ns - start) / NS, onsets, atol=1e-6)
+    else:
+        assert annotations is None
+
+
 def test_an_edf_plus_subsecond_start_is_the_first_records_time_stamp(tmp_path):
     signals = edf_signals(seconds=3)
     path = tmp_path / "s.edf"
@@ -380,6 +459,50 @@ def test_bids_sidecar_is_inherited_and_scans_are_optional(tmp_path):
     assert any("times count from the run's start" in note for note in recording.notes)
 
 
+def test_bids_events_are_inherited_the_nearest_winning_and_taken_in_onset_order(tmp_path):
+    run_ = write_bids_physio(tmp_path / "ds", events=False)
+    # A dataset-level events.tsv serves every run of the task that has none of its own.
+    (tmp_path / "ds" / "task-nback_events.tsv").write_text(
+        "onset\tduration\ttrial_type\n9.0\t1.0\tlate\n3.0\t2.0\tearly\n")
+    (tmp_path / "ds" / "task-other_events.tsv").write_text("onset\tduration\n1\t1\n")
+    recording = read_recording(run_.physio)
+    events = recording_markers(run_.physio)["events"]
+    assert events.labels == ["early", "late"]
+    np.testing.assert_array_equal(events.onset_ns, BIDS_ACQ_NS + np.array([3, 9]) * NS)
+    assert any("row 3 goes back in onset" in note for note in recording.notes), recording.notes
+    assert tmp_path / "ds" / "task-nback_events.tsv" in map(Path, recording_files(run_.physio))
+    # The run's own events.tsv is nearer: it wins.
+    (run_.physio.parent / "sub-01_task-nback_run-1_events.tsv").write_text(
+        "onset\tduration\tvalue\n4.0\tn/a\t7\n")
+    assert recording_markers(run_.physio)["events"].labels == ["7"]
+
+
+def test_a_run_of_several_recording_labels_gives_each_file_its_own_sidecar(tmp_path):
+    run_ = write_bids_physio(tmp_path / "ds", sidecar=False)
+    func = run_.physio.parent
+    eye = func / "sub-01_task-nback_run-1_recording-eye_physio.tsv.gz"
+    with gzip.open(eye, "wt") as handle:
+        handle.write("".join(f"{k}\t{k * 2}\n" for k in range(50)))
+    # One sidecar for the whole task, each file's own Columns and rate nearer.
+    (tmp_path / "ds" / "task-nback_physio.json").write_text(json.dumps(
+        {"SamplingFrequency": 100, "StartTime": BIDS_START_TIME}))
+    (func / "sub-01_task-nback_run-1_recording-cardresp_physio.json").write_text(json.dumps(
+        {"Columns": run_.columns}))
+    (func / "sub-01_task-nback_run-1_recording-eye_physio.json").write_text(json.dumps(
+        {"Columns": ["gaze_x", "gaze_y"], "SamplingFrequency": 500, "StartTime": 0.25}))
+    cardresp, eyes = read_recording(run_.physio), read_recording(eye)
+    assert list(cardresp.topics) == [*run_.columns, "events"]
+    assert list(eyes.topics) == ["gaze_x", "gaze_y", "events"]
+    np.testing.assert_array_equal(eyes.topics["gaze_y"].values[:, 0], np.arange(50) * 2.0)
+    start = BIDS_ACQ_NS + NS // 4
+    np.testing.assert_array_equal(eyes.topics["gaze_x"].log_time_ns,
+                                  start + np.arange(50) * (NS // 500))
+    assert cardresp.topics["cardiac"].log_time_ns[0] == BIDS_ACQ_NS + round(BIDS_START_TIME * NS)
+    # Both files share the run's events (events.tsv has no recording entity).
+    assert (recording_markers(eye)["events"].labels
+            == recording_markers(run_.physio)["events"].labels)
+
+
 def test_bad_bids_files_are_one_line_refusals(tmp_path):
     run_ = write_bids_physio(tmp_path / "a", sidecar=False)
     one_line_refusal(lambda: read_recording(run_.physio), "no JSON sidecar")
@@ -449,6 +572,46 @@ def test_the_openbci_marker_channel_marks_trials(tmp_path, capsys):
     assert recording_markers(write_openbci_txt(tmp_path / "plain.txt", seconds=1).path) == {}
 
 
+@pytest.mark.parametrize("version", ["v4", "v3"])
+def test_openbci_gui_v4_and_v3_files_read_as_their_cells(tmp_path, version):
+    written = write_openbci_txt(tmp_path / "OpenBCI-RAW.txt", seconds=2, version=version)
+    recording = read_recording(written.path)
+    reference = pd.read_csv(written.path, comment="%", header=None, skipinitialspace=True)
+    # v4's row of zeros stands where the names belong.
+    reference = reference.iloc[1:].reset_index(drop=True) if version == "v4" else reference
+    assert len(reference) == len(written.exg)
+    for k in range(8):
+        topic = recording.topics[f"EXG Channel {k}"]
+        np.testing.assert_array_equal(topic.values[:, 0],
+                                      reference[1 + k].to_numpy(np.float32))
+    for k in range(3):
+        np.testing.assert_array_equal(recording.topics[f"Accel Channel {k}"].values[:, 0],
+                                      written.accel[:, k].astype(np.float32))
+    times = recording.topics["EXG Channel 0"].log_time_ns
+    # The ms Timestamp of row 0 (1715697065125 ms), then the rate's steps.
+    assert times[0] == OPENBCI_START_NS
+    np.testing.assert_array_equal(np.diff(times), NS // 250)
+    others = [name for name in recording.topics if name.startswith("Other")]
+    assert len(others) == (10 if version == "v4" else 0)
+    assert "Timestamp" not in recording.topics and "Sample Index" not in recording.topics
+    assert any("no column names (GUI v4 or before)" in note for note in recording.notes)
+    v5 = read_recording(write_openbci_txt(tmp_path / "v5.txt", seconds=1).path)
+    assert not any("no column names" in note for note in v5.notes)
+
+
+def test_an_openbci_timestamp_going_back_is_a_note_not_the_sample_clock(tmp_path):
+    written = write_openbci_txt(tmp_path / "a.txt", seconds=2)
+    lines = written.path.read_text().splitlines()
+    cells = lines[105].split(", ")
+    cells[-3] = java_double(float(OPENBCI_START_S) - 5)
+    lines[105] = ", ".join(cells)
+    written.path.write_text("\n".join(lines) + "\n")
+    recording = read_recording(written.path)
+    assert any("goes back at line 106" in note for note in recording.notes), recording.notes
+    np.testing.assert_array_equal(np.diff(recording.topics["EXG Channel 0"].log_time_ns),
+                                  NS // 250)
+
+
 def test_bad_openbci_files_are_one_line_refusals(tmp_path):
     written = write_openbci_txt(tmp_path / "a.txt", seconds=1)
     lines = written.path.read_text().splitlines()
@@ -459,8 +622,11 @@ def test_bad_openbci_files_are_one_line_refusals(tmp_path):
                                                   *lines[8:]]))
     message = one_line_refusal(lambda: read_recording(tmp_path / "cell.txt"), "is not a number")
     assert "line 8: column EXG Channel 0" in message
-    (tmp_path / "v4.txt").write_text("%OpenBCI Raw EXG Data\n%Sample Rate = 250 Hz\n1, 2, 3\n")
-    one_line_refusal(lambda: read_recording(tmp_path / "v4.txt"), "not the GUI's column names")
+    (tmp_path / "few.txt").write_text("%OpenBCI Raw EXG Data\n%Sample Rate = 250 Hz\n1, 2, 3\n")
+    one_line_refusal(lambda: read_recording(tmp_path / "few.txt"), "leaves no EXG channel")
+    (tmp_path / "names.txt").write_text("%OpenBCI Raw EXG Data\n%Sample Rate = 250 Hz\n"
+                                        "Index, Ch 0\n1, 2\n")
+    one_line_refusal(lambda: read_recording(tmp_path / "names.txt"), "not the GUI's column names")
 
 
 # ---------------------------------------------------------------- markers -> trials

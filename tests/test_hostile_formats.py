@@ -185,6 +185,13 @@ HOSTILE_XDF = {
         lambda tmp: write(tmp / "a.xdf", xdf_header() + b"\x08" + struct.pack("<Q", 2**60)
                           + b"\x03\x00"),
         "declares 1152921504606846976 bytes, "),
+    "a chunk of 1000 bytes where 8 remain": (
+        lambda tmp: write(tmp / "a.xdf", xdf_header() + b"\x04" + struct.pack("<I", 1000)
+                          + struct.pack("<HI", 3, 1) + b"\x01\x02"),
+        "chunk 2 at byte 241 declares 1000 bytes, 8 remain in the file"),
+    "a samples chunk cut 5 bytes short": (
+        lambda tmp: write(tmp / "a.xdf", xdf_header() + samples_chunk(3, float_samples(3))[:-5]),
+        "declares 59 bytes, 54 remain in the file"),
     "2^40 float samples in one chunk": (
         lambda tmp: write(tmp / "a.xdf", xdf_header() + samples_chunk(2**40, float_samples(1))),
         "1099511627776 samples of 2 float32 channel(s) cannot fit"),
@@ -207,7 +214,8 @@ HOSTILE_XDF = {
     "a time stamp of inf": (
         lambda tmp: write(tmp / "a.xdf", xdf_header(1, "double64") + samples_chunk(
             1, b"\x08" + struct.pack("<dd", float("inf"), 1.0))),
-        "stream 'S': time stamp inf (index 0) is not a finite number of seconds"),
+        # pyxdf's dejittering (its default, the reader's) makes the line through it NaN.
+        "stream 'S': time stamp nan (index 0) is not a finite number of seconds"),
     "a double64 value past float32": (
         lambda tmp: write(tmp / "a.xdf", xdf_header(1, "double64") + samples_chunk(
             1, b"\x08" + struct.pack("<dd", 1.0, 1e300))),
@@ -282,7 +290,38 @@ HOSTILE_EDF = {
     "record duration 0": (dict(file_fields={"record_duration": "0"}),
                           "sample rate inf is not a number of Hz"),
     "record duration nan": (dict(file_fields={"record_duration": "nan"}), "Duration"),
+    "a record count of -5": (dict(file_fields={"records": "-5"}), "Number of Datarecords"),
+    "cut inside the signal headers": (dict(keep=0.02), "a read error occurred"),
+    "cut after the headers": (dict(keep=0.2), "Filesize"),
+    "a header size that is not the header's": (dict(file_fields={"header_bytes": "99999"}),
+                                               "Bytes Header"),
+    "-3 signals": (dict(file_fields={"signals": "-3"}), "number of signals"),
 }
+
+
+@pytest.mark.parametrize("method", ["readSignal", "readAnnotations"])
+def test_an_edflib_error_reading_data_is_one_line_naming_the_file(tmp_path, monkeypatch,
+                                                                  method):
+    import pyedflib
+
+    path = write_edf(tmp_path / "a.edf", edf_signals(seconds=2), "edf+", [(0.5, 1.0, "x")])
+
+    def failing(*args, **kwargs):
+        raise OSError("read error: the file shrank\nwhile read")
+
+    monkeypatch.setattr(pyedflib.EdfReader, method, failing)
+    with pytest.raises(InputError, match=r"^\S+a\.edf: cannot read .*\(read error: the file "
+                                         r"shrank while read\)$"):
+        read_recording(path)
+
+
+def test_edflibs_printed_findings_stay_out_of_stdout(tmp_path, capfd):
+    # EDFlib printf()s "filesize ... != ..." before refusing a file cut after its headers.
+    path = edf_with(tmp_path, keep=0.2)
+    capfd.readouterr()
+    with pytest.raises(InputError, match="Filesize"):
+        read_recording(path)
+    assert capfd.readouterr().out == ""
 
 
 def test_a_physical_range_at_float32s_edge_reads_finite(tmp_path):
@@ -381,11 +420,16 @@ def test_a_bids_physio_gzip_bomb_is_refused_within_the_memory_bound(tmp_path):
 # ---------------------------------------------------------------- OpenBCI GUI text
 
 def openbci_with(tmp: Path, header_rate: str | None = None, first_line_tail: str = "",
-                 cell: tuple[int, int, str] | None = None, stamp: str | None = None) -> Path:
+                 cell: tuple[int, int, str] | None = None, stamp: str | None = None,
+                 cut: tuple[int, int] | None = None) -> Path:
     """A GUI recording (the fixture's writer) with its rate line, a line after the
-    first made endless, a cell (line, column, text) or the first Timestamp replaced."""
+    first made endless, a cell (line, column, text) or the first Timestamp replaced, or
+    a line cut to its first cells (line, cells kept)."""
     path = write_openbci_txt(tmp / "OpenBCI-RAW.txt", seconds=1).path
     lines = path.read_text().split("\n")
+    if cut is not None:
+        row, kept = cut
+        lines[row] = ", ".join(lines[row].split(", ")[:kept])
     if header_rate is not None:
         lines[2] = f"%Sample Rate = {header_rate}"
     lines[1] += first_line_tail
@@ -413,6 +457,9 @@ HOSTILE_OPENBCI = {
                               "column 'EXG Channel 0': value 1e+39 at index 0"),
     "a Timestamp of 1e999999999": (dict(stamp="1e999999999"), "is not a unix time in seconds"),
     "a Timestamp of 1e300": (dict(stamp="1e300"), "is not a unix time in seconds"),
+    "a row cut short": (dict(cut=(40, 9)), "line 41 holds 9 cells, the column names 25"),
+    "a row of one cell": (dict(cut=(7, 1)), "line 8 holds 1 cells, the column names 25"),
+    "a row of extra cells": (dict(cell=(9, 3, "1, 2, 3")), "line 10 holds 27 cells"),
 }
 
 
@@ -420,6 +467,49 @@ def test_non_finite_openbci_samples_stay_marked_not_made(tmp_path):
     path = openbci_with(tmp_path, cell=(5, 1, "inf"))
     values = read_recording(path).topics["EXG Channel 0"].values[:, 0]
     assert np.isinf(values[0]) and np.isfinite(values[1:]).all()
+
+
+# ---------------------------------------------------------------- time columns out of order
+
+def _e4_with_lines(tmp: Path, name: str, edit) -> Path:
+    from exports_fixtures import write_e4_export
+
+    folder = tmp / "e4"
+    write_e4_export(folder, seconds=20, tags=4)
+    lines = (folder / name).read_text().splitlines()
+    (folder / name).write_text("\n".join(edit(lines)) + "\n")
+    return folder
+
+
+def _swapped(lines: list[str], row: int) -> list[str]:
+    """``lines`` with line ``row`` (1-based) and the next exchanged."""
+    lines = list(lines)
+    lines[row - 1], lines[row] = lines[row], lines[row - 1]
+    return lines
+
+
+def _csv_recording(tmp: Path, times: list[str]) -> Path:
+    path = tmp / "rec.csv"
+    path.write_text("timestamp,hr\n" + "".join(f"{t},{k}\n" for k, t in enumerate(times)))
+    return path
+
+
+TIME_GOING_BACK = {
+    # A sample clock that goes back is refused, naming the row: sorting would make up an order.
+    "a CSV time column": (lambda tmp: _csv_recording(tmp, ["1.0", "1.5", "1.25", "2.0"]),
+                          "column timestamp: row 4: time goes back 0.25 s"),
+    "E4 IBI.csv beat times": (lambda tmp: _e4_with_lines(tmp, "IBI.csv",
+                                                         lambda ls: _swapped(ls, 4)),
+                              "IBI.csv: column 1: row 5: time goes back"),
+    "E4 tags.csv": (lambda tmp: _e4_with_lines(tmp, "tags.csv", lambda ls: _swapped(ls, 2)),
+                    "tags.csv: row 3: time goes back"),
+}
+
+
+def test_a_repeated_csv_time_is_kept_for_the_alignment_to_count_as_a_duplicate(tmp_path):
+    path = _csv_recording(tmp_path, ["1.0", "1.5", "1.5", "2.0"])
+    topic = read_recording(path).topics["hr"]
+    np.testing.assert_array_equal(topic.log_time_ns, np.array([1.0, 1.5, 1.5, 2.0]) * 1e9)
 
 
 # ---------------------------------------------------------------- every table above
@@ -430,6 +520,7 @@ HOSTILE_RECORDINGS = {
     **{f"bids: {name}": case for name, case in HOSTILE_BIDS.items()},
     **{f"openbci: {name}": (lambda tmp, fields=fields: openbci_with(tmp, **fields), message)
        for name, (fields, message) in HOSTILE_OPENBCI.items()},
+    **{f"time going back: {name}": case for name, case in TIME_GOING_BACK.items()},
 }
 
 

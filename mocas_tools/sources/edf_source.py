@@ -12,7 +12,12 @@ wall-clock reading (a lab in another zone gives its trials in the same
 convention). EDF+ annotations (onset, duration, text) are a marker stream
 ``EDF Annotations`` (a topic of no values, one message per annotation).
 EDF+D and BDF+D (discontinuous: data records with gaps between them) are
-refused, as pyedflib gives no data record's own start.
+refused in one line before pyedflib opens them: EDFlib, which pyedflib
+wraps, does not read them (its own refusal is "the file is discontinuous"),
+and no reader here gives each data record's own start (MNE reads them as if
+continuous, each sample then at a wrong time), so their samples would have
+no true times. EDFbrowser's EDF+D to EDF+C converter splits such a file at
+its gaps into files that are read.
 
 Types, as ``awac inspect`` shows them: ``edf/signal`` (``bdf/signal``) and
 ``edf/annotations``. A spec names signals by label through ``columns``.
@@ -20,7 +25,11 @@ Types, as ``awac inspect`` shows them: ``edf/signal`` (``bdf/signal``) and
 
 from __future__ import annotations
 
-from collections.abc import Collection
+import ctypes
+import os
+import sys
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -53,6 +62,25 @@ def _reserved_field(path: Path) -> str:
     return header[192:236].decode("ascii", "replace").strip()
 
 
+@contextmanager
+def _c_stdout_silenced() -> Iterator[None]:
+    """File descriptor 1 pointed at /dev/null while EDFlib opens a file: for some damage
+    (a file shorter than its header declares) it prints its finding with C's printf
+    before refusing, which would land in the middle of ``awac inspect --json``'s output.
+    Its refusal itself comes back as the exception read below."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    quiet = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(quiet, 1)
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)  # C's buffered output goes to /dev/null, not later
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(quiet)
+
+
 class _EdfFile:
     """An open EDF/BDF file: its header, signals and annotations."""
 
@@ -62,16 +90,27 @@ class _EdfFile:
         self.path = path
         reserved = _reserved_field(path)
         if reserved.startswith(("EDF+D", "BDF+D")):
-            raise InputError(f"{path}: a discontinuous recording ({reserved[:5]}): "
-                             "its data records are not consecutive in time, which is not read "
-                             "(export it as EDF+C)")
+            raise InputError(f"{path}: a discontinuous recording ({reserved[:5]}), which "
+                             "EDFlib (pyedflib) does not read and no reader here times by its "
+                             "data records' starts; convert it to EDF+C (EDFbrowser's EDF+D "
+                             "to EDF+C converter splits it at its gaps)")
         try:
-            self.reader = pyedflib.EdfReader(str(path))
+            with _c_stdout_silenced():
+                self.reader = pyedflib.EdfReader(str(path))
         except Exception as err:  # OSError for what EDFlib checks; others for what it lets by
             reason = " ".join(str(err).split())
             reason = reason.split(": ", 1)[-1] if reason.startswith(str(path)) else reason
             raise InputError(f"{path}: not a readable EDF/BDF file "
                              f"({(reason or type(err).__name__)[:REASON_CHARS]})") from err
+
+    def _read(self, what: str, call):
+        """``call()``'s result; EDFlib's error reading the data (the file changed or
+        cut since it was opened) as a one-line refusal naming the file."""
+        try:
+            return call()
+        except (OSError, ValueError, RuntimeError) as err:
+            raise InputError(f"{self.path}: cannot read {what} "
+                             f"({' '.join(str(err).split())[:REASON_CHARS]})") from err
 
     def __enter__(self) -> _EdfFile:
         return self
@@ -100,7 +139,7 @@ class _EdfFile:
             rate = float("inf")
         # Samples per record over the record duration.
         rate = check_rate(rate, str(self.path), f"signal {shown(name)}: sample rate")
-        values = self.reader.readSignal(index)
+        values = self._read(f"signal {shown(name)}", lambda: self.reader.readSignal(index))
         prefix = "bdf" if self.file_type.startswith("BDF") else "edf"
         # A physical range beyond float32's (e.g. 1e300) scales finite samples past it.
         values = finite_float32(values, str(self.path), f"signal {shown(name)}")
@@ -110,7 +149,7 @@ class _EdfFile:
     def annotations(self, start_ns: int) -> MarkerStream | None:
         if not self.file_type.endswith("+"):
             return None
-        onsets, durations, texts = self.reader.readAnnotations()
+        onsets, durations, texts = self._read("the annotations", self.reader.readAnnotations)
         onset_ns = start_ns + seconds_to_ns(onsets, str(self.path), "annotation onset")
         # EDFlib gives -1 for an annotation without a duration.
         duration_ns = np.where(np.asarray(durations) < 0, -1, seconds_to_ns(
