@@ -120,19 +120,35 @@ def option_name(field_name: str, prefix: str = "", flag: str | None = None) -> s
     return f"--{prefix}{flag or field_name.replace('_', '-')}"
 
 
+def shown_default(value: Any) -> str:
+    """A default as `--help` shows it: ``none``, ``true``/``false``, a
+    sequence comma-separated (as it is typed), a path as it is written."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return ",".join(map(str, value))
+    return str(value)
+
+
 def add_settings_options(parser, settings_class: type, prefix: str = "",
                          exclude: Iterable[str] = (), defaults: Mapping[str, Any] | None = None,
                          choices: Mapping[str, Iterable[Any]] | None = None) -> list[str]:
-    """One option per `mocas_tools.settings.setting` field of a dataclass:
-    its type, choices and help from the field, its default shown from the
-    field (or ``defaults``), ``choices`` for fields whose allowed values are
-    only known at run time (registered names). Nothing is re-declared here:
-    checks stay in the dataclass (`settings_from_args` reports them in the
-    option's spelling).
+    """One option (or, for a ``positional`` field, one argument) per
+    `mocas_tools.settings.setting` field of a dataclass: its type, choices
+    and help from the field, its default shown from the field (or
+    ``defaults``), ``choices`` for fields whose allowed values are only
+    known at run time (registered names). A field without a default is a
+    required argument or option. Nothing is re-declared here: checks stay in
+    the dataclass (`settings_from_args` reports them in the option's
+    spelling).
 
     Options are absent from the namespace unless given, so a caller can tell
     a given value from a default. Returns the options' dests.
     """
+    import dataclasses
+
     from mocas_tools.settings import default_of, option_fields
 
     defaults, choices = dict(defaults or {}), dict(choices or {})
@@ -141,21 +157,33 @@ def add_settings_options(parser, settings_class: type, prefix: str = "",
         if field.name in exclude:
             continue
         default = defaults.get(field.name, default_of(field))
-        shown = "none" if default is None else str(default).lower() if kind is bool else default
-        help_text = f"{info['help']} (default: {shown})"
-        options: dict[str, Any] = {"dest": f"{prefix}{field.name}", "default": argparse.SUPPRESS,
-                                   "help": help_text}
-        if kind is bool:
+        required = default is dataclasses.MISSING
+        help_text = info["help"]
+        if not required and not _SAYS_DEFAULT.search(help_text):
+            help_text = f"{help_text} (default: {shown_default(default)})"
+        options: dict[str, Any] = {"default": argparse.SUPPRESS, "help": help_text}
+        if kind.kind is bool:
             options["action"] = argparse.BooleanOptionalAction
         else:
-            options["type"] = kind
+            options["type"] = kind.kind
             allowed = choices.get(field.name, info["choices"])
             if allowed:
                 options["choices"] = tuple(allowed)
             else:
                 options["metavar"] = info["metavar"] or field.name.upper()
-        parser.add_argument(option_name(field.name, prefix, info["flag"]), **options)
-        dests.append(options["dest"])
+            if kind.many:
+                options["nargs"] = "+"
+        dest = f"{prefix}{field.name}"
+        if info["positional"]:
+            if not required:
+                options["nargs"] = "*" if kind.many else "?"
+            parser.add_argument(dest, **options)
+        else:
+            options["dest"] = dest
+            if required:
+                options["required"] = True
+            parser.add_argument(option_name(field.name, prefix, info["flag"]), **options)
+        dests.append(dest)
     return dests
 
 
@@ -180,22 +208,60 @@ def settings_from_args(settings_class: type, args: argparse.Namespace, prefix: s
 
 
 @contextmanager
-def option_errors(settings_class: type, prefix: str = "") -> Iterator[None]:
-    """A SettingError about a field of ``settings_class`` raised inside
-    becomes an InputError that names the field's command-line option."""
+def option_errors(settings_class: type | Iterable[type], prefix: str = "") -> Iterator[None]:
+    """A SettingError about a field of ``settings_class`` (or of any of
+    several classes) raised inside becomes an InputError that names the
+    field's command-line option."""
     import dataclasses
 
     from mocas_tools.settings import SettingError, setting_info
 
+    classes = (settings_class,) if isinstance(settings_class, type) else tuple(settings_class)
     try:
         yield
     except SettingError as error:
         flags = {f.name: (setting_info(f) or {}).get("flag")
-                 for f in dataclasses.fields(settings_class)}
+                 for cls in classes for f in dataclasses.fields(cls)}
         if error.name not in flags:
             raise
-        name = option_name(error.name, prefix, flags[error.name])
+        info = next(setting_info(f) or {} for cls in classes for f in dataclasses.fields(cls)
+                    if f.name == error.name)
+        name = (error.name.upper() if info.get("positional")
+                else option_name(error.name, prefix, flags[error.name]))
         raise InputError(f"{name} {error.value}: {error.reason}") from error
+
+
+def add_stage(subparsers, common: argparse.ArgumentParser, stage, *,
+              choices: Mapping[str, Iterable[Any]] | None = None,
+              extra_values: Callable[[argparse.Namespace], Mapping[str, Any]] | None = None,
+              ) -> argparse.ArgumentParser:
+    """The command of a `mocas_tools.stage.Stage`: one argument or option per
+    field of its parts (`add_settings_options`; `Output` and `Seed` among
+    the common options), and a run that calls the stage with the options
+    given, so that the command writes what ``awac.stages.<name>`` would.
+    ``extra_values(args)`` adds values from options the command adds itself
+    (an architecture's own settings, say)."""
+    from mocas_tools.stage import Output, Seed
+
+    parser = subparsers.add_parser(stage.name, parents=[common], help=stage.help,
+                                   description=stage.description or stage.help,
+                                   formatter_class=HelpFormatter)
+    common_group = next(group for group in parser._action_groups if group.title == COMMON_GROUP)
+    for part in stage.parts:
+        add_settings_options(common_group if part in (Output, Seed) else parser, part,
+                             choices=choices)
+
+    def run(args: argparse.Namespace):
+        values: dict[str, Any] = {}
+        for part in stage.parts:
+            values.update(settings_values(part, args))
+        if extra_values is not None:
+            values.update(extra_values(args))
+        with option_errors(stage.parts):
+            return stage(**values)
+
+    parser.set_defaults(run=run, summarize=stage.summarize)
+    return parser
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -19,6 +19,7 @@ from hpm_fit.points import SCORE, Performance, trial_points
 from hpm_fit.subjective import ISA, SubjectiveScale
 from hpm_fit.slopes import cwl_per_camera
 from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 from mocas_tools.progress import status
 
 # Fewer resamples than this give percentile intervals that mostly reflect
@@ -41,19 +42,23 @@ class HPMFit:
 
 def check_options(alpha: float, beta: float, slope_rule: str, area_rule: str,
                    n_bootstrap: int, confidence: float) -> None:
+    """SettingError (by fit-hpm's setting names) for weights, rules or
+    resamples a fit cannot use."""
     for name, value in (("alpha", alpha), ("beta", beta)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise InputError(f"--{name} {value}: must be a finite number >= 0")
+            raise SettingError(name, value, "must be a finite number >= 0")
     if alpha == 0 and beta == 0:
-        raise InputError("--alpha and --beta are both 0: the performance would be 0 everywhere")
+        raise SettingError("beta", beta, "alpha and beta are both 0: the performance would be 0 "
+                           "everywhere")
     if slope_rule not in SLOPE_RULES:
-        raise InputError(f"--slope-rule {slope_rule!r}: expected one of {', '.join(SLOPE_RULES)}")
+        raise SettingError("slope_rule", slope_rule, f"expected one of {', '.join(SLOPE_RULES)}")
     if area_rule not in AREA_RULES:
-        raise InputError(f"--area {area_rule!r}: expected one of {', '.join(AREA_RULES)}")
+        raise SettingError("area", area_rule, f"expected one of {', '.join(AREA_RULES)}")
     if n_bootstrap != 0 and n_bootstrap < MIN_BOOTSTRAP:
-        raise InputError(f"--bootstrap {n_bootstrap}: use 0 (no intervals) or at least {MIN_BOOTSTRAP}")
+        raise SettingError("bootstrap", n_bootstrap,
+                           f"use 0 (no intervals) or at least {MIN_BOOTSTRAP}")
     if not 0 < confidence < 1:
-        raise InputError(f"confidence {confidence}: must be between 0 and 1")
+        raise SettingError("confidence", confidence, "must be between 0 and 1")
 
 
 def fitted_sources(alpha: float, beta: float) -> tuple[str, ...]:

@@ -22,6 +22,7 @@ import math
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from mocas_tools.errors import InputError
@@ -44,19 +45,24 @@ def setting(default: Any = dataclasses.MISSING, help: str = "", *,
             choices: Sequence[Any] | None = None, minimum: float | None = None,
             maximum: float | None = None, below: float | None = None,
             above: float | None = None, nullable: bool = False, cli: bool = True, flag: str | None = None,
-            metavar: str | None = None, default_factory: Callable[[], Any] | None = None
-            ) -> Any:
+            metavar: str | None = None, default_factory: Callable[[], Any] | None = None,
+            positional: bool = False, parse: Callable[[str], Any] | None = None) -> Any:
     """A dataclass field with what a command line and a check need.
 
     ``minimum``/``maximum`` are inclusive bounds, ``above``/``below``
     exclusive ones (a probability: ``minimum=0, below=1``; a rate:
     ``above=0``); ``nullable``: None is
     allowed (and skips the checks); ``flag``: the option's name when it is not
-    the field's (``--max-epochs`` from ``max_epochs`` by default).
+    the field's (``--max-epochs`` from ``max_epochs`` by default);
+    ``positional``: a command-line argument, not an option (a stage's input);
+    ``parse``: how the command line's text becomes the value, for a field of
+    another type than int, float, str, bool, Path or a tuple of them ("LO,HI"
+    to a pair, say). A field without a default is a required input.
     """
     metadata = {_KEY: {"help": help, "choices": tuple(choices) if choices else None,
                        "minimum": minimum, "maximum": maximum, "below": below, "above": above,
-                       "nullable": nullable, "cli": cli, "flag": flag, "metavar": metavar}}
+                       "nullable": nullable, "cli": cli, "flag": flag, "metavar": metavar,
+                       "positional": positional, "parse": parse}}
     if default_factory is not None:
         return dataclasses.field(default_factory=default_factory, metadata=metadata)
     if isinstance(default, (list, dict, set)):
@@ -75,37 +81,70 @@ def field_types(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def scalar_type(annotation: Any) -> tuple[type | None, bool]:
-    """(int, float, str or bool, whether None is allowed) for a field's
-    annotation; (None, ...) for anything else (lists, dicts)."""
-    allows_none = False
+SCALARS = (int, float, str, bool, Path)
+
+
+def _without_none(annotation: Any) -> tuple[Any, bool]:
     origin = typing.get_origin(annotation)
     if origin in (typing.Union, types.UnionType):
         arguments = [a for a in typing.get_args(annotation) if a is not type(None)]
         allows_none = len(arguments) < len(typing.get_args(annotation))
-        if len(arguments) != 1:
-            return None, allows_none
-        annotation = arguments[0]
-    if annotation in (int, float, str, bool):
-        return annotation, allows_none
-    return None, allows_none
+        return (arguments[0] if len(arguments) == 1 else None), allows_none
+    return annotation, False
 
 
-def option_fields(cls: type) -> list[tuple[dataclasses.Field, dict[str, Any], type]]:
-    """(field, its setting metadata, its scalar type) of every field that is
-    a command-line option."""
+def scalar_type(annotation: Any) -> tuple[type | None, bool]:
+    """(int, float, str, bool or Path, whether None is allowed) for a field's
+    annotation; (None, ...) for anything else (lists, dicts)."""
+    annotation, allows_none = _without_none(annotation)
+    return (annotation if annotation in SCALARS else None), allows_none
+
+
+def sequence_type(annotation: Any) -> type | None:
+    """The item type of ``tuple[X, ...]`` or ``list[X]`` (X a scalar, None
+    allowed around it), else None."""
+    annotation, _ = _without_none(annotation)
+    origin, arguments = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is tuple and len(arguments) == 2 and arguments[1] is Ellipsis:
+        item = arguments[0]
+    elif origin is list and len(arguments) == 1:
+        item = arguments[0]
+    else:
+        return None
+    return item if item in SCALARS else None
+
+
+@dataclasses.dataclass(frozen=True)
+class OptionKind:
+    """How a setting is typed on a command line: ``kind`` converts one
+    token (int, float, str, bool, Path, or the field's ``parse``), ``many``:
+    one or more tokens make a tuple."""
+
+    kind: Callable[[str], Any]
+    many: bool = False
+
+
+def option_kind(cls: type, field: dataclasses.Field, annotation: Any) -> OptionKind:
+    info = setting_info(field) or {}
+    if info.get("parse") is not None:
+        return OptionKind(info["parse"])
+    kind, _ = scalar_type(annotation)
+    if kind is not None:
+        return OptionKind(kind)
+    item = sequence_type(annotation)
+    if item is not None and item is not bool:
+        return OptionKind(item, many=True)
+    raise TypeError(f"{cls.__name__}.{field.name}: only int, float, str, bool, Path and tuples "
+                    "of them can be options without parse= (or mark it cli=False)")
+
+
+def option_fields(cls: type) -> list[tuple[dataclasses.Field, dict[str, Any], OptionKind]]:
+    """(field, its setting metadata, how it is typed) of every field that is
+    a command-line option or argument."""
     types = field_types(cls)
-    chosen = []
-    for field in dataclasses.fields(cls):
-        info = setting_info(field)
-        if info is None or not info["cli"]:
-            continue
-        kind, _ = scalar_type(types[field.name])
-        if kind is None:
-            raise TypeError(f"{cls.__name__}.{field.name}: only int, float, str and bool "
-                            "settings can be options (mark it cli=False)")
-        chosen.append((field, info, kind))
-    return chosen
+    return [(field, info, option_kind(cls, field, types[field.name]))
+            for field in dataclasses.fields(cls)
+            if (info := setting_info(field)) is not None and info["cli"]]
 
 
 def default_of(field: dataclasses.Field) -> Any:
@@ -159,15 +198,41 @@ def check_settings(instance: Any, owner: str = "", names: Iterable[str] | None =
         info = setting_info(field)
         if info is None or (wanted is not None and field.name not in wanted):
             continue
-        value = getattr(instance, field.name)
+        value = _converted(getattr(instance, field.name), types[field.name])
+        setattr(instance, field.name, value)
+        item = sequence_type(types[field.name])
+        if item is not None and isinstance(value, (tuple, list)):
+            for each in value:
+                _check_kind(field.name, each, item, owner)
+                check_value(field.name, each, {**info, "nullable": False}, owner)
+            continue
         kind, _ = scalar_type(types[field.name])
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-            setattr(instance, field.name, value)
-        if kind is not None and value is not None and not isinstance(value, kind) \
-                and not (kind is float and isinstance(value, int)):
-            raise SettingError(field.name, value, f"must be {kind.__name__}", owner)
+        if kind is not None:
+            _check_kind(field.name, value, kind, owner)
         check_value(field.name, value, info, owner)
+
+
+def _converted(value: Any, annotation: Any) -> Any:
+    """An int given for a float, a str for a Path, a list for a tuple: the
+    declared type, as a command line would have made it."""
+    kind, _ = scalar_type(annotation)
+    item = sequence_type(annotation)
+    if item is not None and isinstance(value, (list, tuple)):
+        converted = [_converted(each, item) for each in value]
+        return tuple(converted) if typing.get_origin(_without_none(annotation)[0]) is tuple \
+            else converted
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind is Path and isinstance(value, str):
+        return Path(value)
+    return value
+
+
+def _check_kind(name: str, value: Any, kind: type, owner: str) -> None:
+    if value is not None and not isinstance(value, kind) \
+            and not (kind is float and isinstance(value, int) and not isinstance(value, bool)):
+        raise SettingError(name, value, f"must be {'a path' if kind is Path else kind.__name__}",
+                           owner)
 
 
 def check_values(cls: type, values: Mapping[str, Any], owner: str = "") -> None:

@@ -474,7 +474,7 @@ def test_fit_hpm_objective_cwl_as_a_series():
 @pytest.mark.parametrize("options, message", [
     ({"alpha": 0.0, "beta": 0.0}, "both 0"),
     ({"alpha": -1.0}, "alpha"),
-    ({"slope_rule": "steep"}, "slope-rule"),
+    ({"slope_rule": "steep"}, "slope_rule"),
     ({"n_bootstrap": 3}, "bootstrap"),
 ])
 def test_fit_hpm_rejects_bad_options(options, message):
