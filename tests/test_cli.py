@@ -4,6 +4,7 @@ once and only the options it uses; bad input is one line on stderr with a non-ze
 import argparse
 import ast
 import importlib
+import inspect
 import subprocess
 import sys
 from pathlib import Path
@@ -31,9 +32,15 @@ def _command_parser(command: str) -> argparse.ArgumentParser:
 
 
 def _uses(command: str, name: str) -> bool:
-    """Whether the command's code reads the parsed option ``name``: an attribute
-    ``args.<name>`` loaded in its module (the demo passes its own on), as
-    Python parses the module, so a comment or a string naming it does not count."""
+    """Whether the command takes ``name``: for a stage, a parameter of its
+    function (tests/test_stages.py checks that the options are exactly
+    those); for a tool command, an attribute ``args.<name>`` loaded in its
+    module, as Python parses the module, so a comment or a string naming it
+    does not count."""
+    from awac import stages
+
+    if command in stages.STAGES:
+        return name in inspect.signature(getattr(stages, command.replace("-", "_"))).parameters
     module = importlib.import_module(f"awac.commands.{command.replace('-', '_')}")
     tree = ast.parse(Path(module.__file__).read_text())
     return any(isinstance(node, ast.Attribute) and node.attr == name
