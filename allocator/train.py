@@ -30,7 +30,7 @@ from mocas_tools.settings import SettingError, check_settings, setting
 CURVE_FILE = "training_curve.csv"
 # What training_curve.csv holds: the same bytes on every run of a seed. The
 # seconds each row took (wall_s, cpu_s) differ run to run and go to the
-# artifact's manifest (info["curve_seconds"]), beside its created time.
+# run record (mocas_tools.artifacts.run_record: info["curve_seconds"]).
 CURVE_COLUMNS = ("timesteps", "ratio_to_oracle")
 CURVE_SECONDS = ("wall_s", "cpu_s")
 # Attributes of the SB3 model that differ between runs of one seed: its clock
@@ -315,26 +315,41 @@ def save_training(model, curve: list[dict[str, float]], team: TeamModel, config:
 
     export_sb3_policy(model, folder, policy_config(team, config))
     model.save(folder / sb3_file(config), exclude=list(SB3_CLOCK_ATTRIBUTES))
-    _without_member_times(folder / sb3_file(config))
+    _deterministic_zip(folder / sb3_file(config))
     with open(folder / CURVE_FILE, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(CURVE_COLUMNS), extrasaction="ignore")
         writer.writeheader()
         writer.writerows(curve)
 
 
-def _without_member_times(path: Path) -> None:
-    """Rewrite a zip with every member dated ZIP_EPOCH: zipfile stamps a member
-    written from bytes with the time of writing, which would make two runs'
-    zips differ in those bytes alone."""
+def _deterministic_zip(path: Path) -> None:
+    """Rewrite SB3's zip so that two runs of a seed write the same bytes:
+    every member dated ZIP_EPOCH (zipfile stamps a member written from bytes
+    with the time of writing), and in its ``data`` member each serialized
+    class without the readable listing SB3 writes beside it (the reprs of the
+    class's attributes, which hold memory addresses, ``<function ... at
+    0x7f...>``); loading restores a class from its ``:serialized:`` entry alone."""
+    import json
     import zipfile
 
     with zipfile.ZipFile(path) as archive:
         members = [(info, archive.read(info)) for info in archive.infolist()]
     with zipfile.ZipFile(path, "w") as archive:
         for info, content in members:
+            if info.filename == "data":
+                content = _without_class_listings(json.loads(content)).encode()
             dated = zipfile.ZipInfo(info.filename, date_time=ZIP_EPOCH)
             dated.compress_type, dated.external_attr = info.compress_type, info.external_attr
             archive.writestr(dated, content)
+
+
+def _without_class_listings(data: dict) -> str:
+    import json
+
+    kept = {key: ({part: item[part] for part in (":type:", ":serialized:") if part in item}
+                  if isinstance(item, dict) and ":serialized:" in item else item)
+            for key, item in data.items()}
+    return json.dumps(kept, indent=4)
 
 
 ALLOCATOR_STAGE = "train-allocator"
@@ -385,15 +400,18 @@ def train_allocator_artifact(hpm: Path | str, config: TrainConfig, root: Path | 
         writer.info.update({
             "algorithm": name, "codec": config.codec, "actor": config.actor,
             "feasible_allocations": config.bounds().count(),
-            "train_seconds": round(train_seconds, 2),
-            "train_cpu_seconds": round(train_cpu_seconds, 2),
             "steps_to_99_percent_of_oracle": reached["timesteps"] if reached else None,
-            "seconds_to_99_percent_of_oracle": reached["wall_s"] if reached else None,
             "final_curve_ratio_to_oracle": curve[-1]["ratio_to_oracle"] if curve else None,
-            "curve_seconds": [{key: row[key] for key in ("timesteps", *CURVE_SECONDS)}
-                              for row in curve],
             f"{name}_ratio_to_oracle": document[f"{name}_ratio_to_oracle"],
             f"{name}_beats_random": document[f"{name}_beats_random"],
+        })
+        # What another run of the same seed would not repeat: the run record's.
+        writer.run_info.update({
+            "train_seconds": round(train_seconds, 2),
+            "train_cpu_seconds": round(train_cpu_seconds, 2),
+            "seconds_to_99_percent_of_oracle": reached["wall_s"] if reached else None,
+            "curve_seconds": [{key: row[key] for key in ("timesteps", *CURVE_SECONDS)}
+                              for row in curve],
             "hpm_source": team.hpm_path,
         })
 

@@ -58,22 +58,24 @@ def train_and_evaluate(team_path: Path, config, label: str) -> dict:
 
     from allocator.evaluate import p_against
     from allocator.train import EVAL_FILE, train_allocator_artifact
+    from mocas_tools.artifacts import run_record
 
     with tempfile.TemporaryDirectory() as root:
         started, cpu_started = time.perf_counter(), cpu_seconds()
         folder = train_allocator_artifact(team_path, config, root, show_progress=False)
         wall, cpu = time.perf_counter() - started, cpu_seconds() - cpu_started
         info = json.loads((folder / "manifest.json").read_text())["info"]
+        run = run_record(folder)["info"]
         document = json.loads((folder / EVAL_FILE).read_text())
     name = config.algorithm
     reached = info["steps_to_99_percent_of_oracle"]
-    # The curve's seconds are in the manifest (training_curve.csv holds only what a seed fixes).
-    cpu_to_99 = next((row["cpu_s"] for row in info["curve_seconds"]
+    # The curve's seconds are in the run record (the artifact holds only what a seed fixes).
+    cpu_to_99 = next((row["cpu_s"] for row in run["curve_seconds"]
                       if reached is not None and int(row["timesteps"]) == reached), None)
     result = {"label": label, "allocations": document["feasible_allocations"],
               "timesteps": config.timesteps, "wall_s": wall, "cpu_s": cpu,
-              "train_cpu_s": info["train_cpu_seconds"], "steps_to_99": reached,
-              "wall_s_to_99": info["seconds_to_99_percent_of_oracle"], "cpu_s_to_99": cpu_to_99,
+              "train_cpu_s": run["train_cpu_seconds"], "steps_to_99": reached,
+              "wall_s_to_99": run["seconds_to_99_percent_of_oracle"], "cpu_s_to_99": cpu_to_99,
               "curve_final": info["final_curve_ratio_to_oracle"],
               "ratio": document[f"{name}_ratio_to_oracle"],
               "greedy": document["methods"]["greedy"]["ratio_to_oracle"],

@@ -55,6 +55,11 @@ MANIFEST = "manifest.json"
 INCOMPLETE_SUFFIX = ".incomplete"
 LOCK_SUFFIX = ".lock"
 DIGEST_KEY = "manifest_sha256"
+# Beside an artifact folder, in its parent, for a stage that measures its own
+# run (seconds, the paths it read): that run's record. It differs from run to
+# run, so it is not part of the artifact, whose files are the same bytes on
+# every run.
+RUN_RECORDS = ".runs"
 FINGERPRINT_CHARS = 12
 
 # Libraries whose versions are recorded in every manifest (those installed).
@@ -484,6 +489,8 @@ class Artifact:
             shutil.rmtree(retired, ignore_errors=True)
         else:
             os.replace(staging, self.path)
+        if writer.run_info:
+            self._write_run_record(writer.run_info)
 
     def _write_manifest(self, folder: Path, info: dict[str, Any]) -> None:
         manifest = {
@@ -497,20 +504,56 @@ class Artifact:
             "package_version": package_version(),
             "libraries": _library_versions(),
             "python": sys.version.split()[0],
-            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "host": {"platform": platform.platform(), "hostname": socket.gethostname()},
         }
         manifest[DIGEST_KEY] = manifest_digest(manifest)
         (folder / MANIFEST).write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n")
 
+    def _write_run_record(self, run_info: dict[str, Any]) -> None:
+        """The run's record (`run_record`), after the artifact is in place; a
+        record that cannot be written loses nothing of the artifact."""
+        record = {"stage": self.stage, "fingerprint": self.fingerprint,
+                  "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                  "host": {"platform": platform.platform(), "hostname": socket.gethostname()},
+                  "info": run_info}
+        path = run_record_path(self.path)
+        try:
+            path.parent.mkdir(exist_ok=True)
+            staging = path.with_name(f"{path.name}.{os.getpid()}{INCOMPLETE_SUFFIX}")
+            staging.write_text(json.dumps(record, indent=2, allow_nan=False) + "\n")
+            os.replace(staging, path)
+        except (OSError, ValueError) as err:
+            status(f"[yellow]{self.stage}: {path}: run record not written ({err})[/yellow]")
+
 
 @dataclass
 class ArtifactWriter:
-    """Handed to the code that fills an artifact: a folder, and a dict of
-    stage-specific facts (shapes, counts, dropped windows) for the manifest."""
+    """Handed to the code that fills an artifact: a folder, a dict of
+    stage-specific facts (shapes, counts, dropped windows) for the manifest,
+    and one of what only this run found (seconds, paths) for its run record."""
 
     folder: Path
     info: dict[str, Any] = field(default_factory=dict)
+    # What this run found that another would not (seconds, the paths it
+    # read): its run record, not the artifact.
+    run_info: dict[str, Any] = field(default_factory=dict)
+
+
+def run_record_path(artifact_path: Path | str) -> Path:
+    """Where the record of the run that built an artifact is kept."""
+    path = Path(artifact_path)
+    return path.parent / RUN_RECORDS / f"{path.name}.json"
+
+
+def run_record(artifact_path: Path | str) -> dict[str, Any]:
+    """The record of the run that built an artifact: ``created``, ``host``
+    and its ``info`` (seconds, the paths it read); empty when there is none (an artifact
+    copied without it, or made before records were kept). A record is what a
+    run says of itself, shown in summaries, never trusted as an input."""
+    try:
+        record = json.loads(run_record_path(artifact_path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
 
 
 def plan(parent: Path | str, name: str, stage: str, stage_version: int,

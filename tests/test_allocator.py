@@ -430,30 +430,64 @@ def test_default_training_reaches_99_percent_of_the_oracle(team, tmp_path):
     assert document["ppo_beats_random"]
 
 
-def test_two_runs_of_a_seed_write_the_same_bytes_but_the_manifest(tmp_path):
-    """Every file of a train-allocator artifact but its manifest (created,
-    host, the seconds of the curve) is the same on a rerun: the SB3 zip leaves
-    out the model's clock, the curve CSV its seconds."""
+def test_two_runs_of_a_seed_write_the_same_bytes(tmp_path):
+    """Every file of a train-allocator artifact, its manifest included, is the
+    same on a rerun in another process: the SB3 zip leaves out the model's
+    clock and the memory addresses of its class listings, the curve CSV its
+    seconds; what only that run found (seconds, the HPM's path) is in its run
+    record, beside the artifact."""
     import hashlib
+    import subprocess
+    import sys
     import zipfile
 
     from allocator.train import CURVE_FILE, SB3_CLOCK_ATTRIBUTES, train_allocator_artifact
+    from mocas_tools.artifacts import run_record
 
     def digests(folder):
         return {path.name: hashlib.sha256(path.read_bytes()).hexdigest()
-                for path in folder.iterdir() if path.name != "manifest.json"}
+                for path in folder.iterdir()}
 
-    config = tiny_config()
-    first = train_allocator_artifact(HPM_FIXTURE, config, tmp_path / "a", eval_states=40,
+    first = train_allocator_artifact(HPM_FIXTURE, tiny_config(), tmp_path / "a", eval_states=40,
                                      show_progress=False)
-    second = train_allocator_artifact(HPM_FIXTURE, config, tmp_path / "b", eval_states=40,
-                                      show_progress=False)
+    # Another process: other memory addresses, another clock.
+    child = ("import sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]); "
+             "from test_allocator import HPM_FIXTURE, tiny_config; "
+             "from allocator.train import train_allocator_artifact; "
+             "print(train_allocator_artifact(HPM_FIXTURE, tiny_config(), Path(sys.argv[2]), "
+             "eval_states=40, show_progress=False))")
+    result = subprocess.run([sys.executable, "-c", child, str(Path(__file__).parent),
+                             str(tmp_path / "b")], capture_output=True, text=True, check=True)
+    second = Path(result.stdout.strip().splitlines()[-1])
+    assert second.name == first.name
     assert digests(first) == digests(second)
     assert (first / CURVE_FILE).read_text().splitlines()[0] == "timesteps,ratio_to_oracle"
     with zipfile.ZipFile(first / "ppo.zip") as archive:
-        data = json.loads(archive.read("data"))
-    assert not set(SB3_CLOCK_ATTRIBUTES) & set(data)
-    info = json.loads((first / "manifest.json").read_text())["info"]
-    assert [row["timesteps"] for row in info["curve_seconds"]] == [
+        text = archive.read("data").decode()
+    assert not set(SB3_CLOCK_ATTRIBUTES) & set(json.loads(text))
+    assert " at 0x" not in text
+    run = run_record(first)["info"]
+    assert [row["timesteps"] for row in run["curve_seconds"]] == [
         int(line.split(",")[0]) for line in (first / CURVE_FILE).read_text().splitlines()[1:]]
-    assert all(row["wall_s"] >= 0 and row["cpu_s"] >= 0 for row in info["curve_seconds"])
+    assert all(row["wall_s"] >= 0 and row["cpu_s"] >= 0 for row in run["curve_seconds"])
+    assert run["hpm_source"] == str(HPM_FIXTURE) and run["train_seconds"] > 0
+
+
+def test_the_rewritten_sb3_zip_still_loads(tmp_path, team):
+    """The SB3 zip without its class listings is still what stable-baselines3
+    loads (our own file, written here: trusted), and the loaded model acts as
+    the trained one."""
+    import numpy as np
+    from stable_baselines3 import PPO
+
+    from allocator.train import save_training, train
+
+    config = tiny_config()
+    model, curve = train(team, config, show_progress=False)
+    save_training(model, curve, team, config, tmp_path)
+    loaded = PPO.load(tmp_path / "ppo.zip", device="cpu")
+    observations = np.random.default_rng(0).uniform(
+        -1, 1, (32, *model.observation_space.shape)).astype(np.float32)
+    assert type(loaded.policy) is type(model.policy)
+    assert np.array_equal(loaded.predict(observations, deterministic=True)[0],
+                          model.predict(observations, deterministic=True)[0])

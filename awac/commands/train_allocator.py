@@ -72,10 +72,13 @@ def summarize(artifact: Path) -> list[str]:
     from allocator.evaluate import summary_lines
     from allocator.train import EVAL_FILE
 
+    from mocas_tools.artifacts import run_record
+
     info = json.loads((artifact / "manifest.json").read_text()).get("info", {})
+    run = run_record(artifact).get("info", {})
     reached = info.get("steps_to_99_percent_of_oracle")
     lines = [f"{info.get('algorithm', 'ppo')}, {info.get('codec', 'index')} codec: trained in "
-             f"{info.get('train_seconds', float('nan')):.0f} s ({info.get('train_cpu_seconds', float('nan')):.0f} "
+             f"{run.get('train_seconds', float('nan')):.0f} s ({run.get('train_cpu_seconds', float('nan')):.0f} "
              "s CPU)",
              "training curve at >= 0.99 of the oracle " + (f"from step {reached:,}" if reached is not None
                                                           else "never")]
