@@ -14,16 +14,26 @@ from __future__ import annotations
 
 from mocas_tools.errors import InputError
 
+# The activations a policy may use, by the name policy.json and TrainConfig give
+# them; torch.nn's class of each is `activation_class(name)`.
 ACTIVATIONS = ("tanh", "relu")
+_ACTIVATION_CLASSES = {"tanh": "Tanh", "relu": "ReLU"}
 ACTORS = ("mlp", "per-operator")
 
 
-def _activation(name: str):
+def activation_class(name: str):
+    """torch.nn's module class of a named activation (SB3 takes the class)."""
     import torch.nn as nn
 
     if name not in ACTIVATIONS:
         raise InputError(f"activation={name!r}: choose one of {', '.join(ACTIVATIONS)}")
-    return nn.Tanh() if name == "tanh" else nn.ReLU()
+    return getattr(nn, _ACTIVATION_CLASSES[name])
+
+
+def activation_name(module_class) -> str:
+    """The name of an activation given as torch.nn's class (as SB3 holds it)."""
+    return next(name for name, class_name in _ACTIVATION_CLASSES.items()
+                if module_class.__name__ == class_name)
 
 
 def build_network(observation_size: int, hidden_sizes: list[int], action_count: int,
@@ -34,7 +44,7 @@ def build_network(observation_size: int, hidden_sizes: list[int], action_count: 
     layers: list[nn.Module] = []
     width = observation_size
     for hidden in hidden_sizes:
-        layers += [nn.Linear(width, hidden), _activation(activation)]
+        layers += [nn.Linear(width, hidden), activation_class(activation)()]
         width = hidden
     layers.append(nn.Linear(width, action_count))
     return nn.Sequential(*layers)

@@ -29,7 +29,7 @@ from torch import nn
 from allocator.allocations import AllocationBounds
 from allocator.baselines import knapsack_oracle
 from allocator.env import ObservationScaling
-from allocator.networks import build_actor
+from allocator.networks import activation_name, build_actor
 
 # Stands for log(0) in the programme: finite, so no inf - inf or 0 * inf turns
 # a gradient into NaN, and exp() of it is exactly 0 in float32. A sum of a few
@@ -162,7 +162,7 @@ class AllocationScorePolicy(ActorCriticPolicy):
         outputs = bounds.operators * bounds.choices_per_operator
         hidden = self.net_arch["pi"] if isinstance(self.net_arch, dict) else list(self.net_arch)
         critic_arch = self.net_arch["vf"] if isinstance(self.net_arch, dict) else list(self.net_arch)
-        activation = {nn.Tanh: "tanh", nn.ReLU: "relu"}[self.activation_fn]
+        activation = activation_name(self.activation_fn)
         actor = build_actor("per-operator", self.features_dim, hidden, outputs, activation,
                             bounds.operators, self.blocks)
         critic = MlpExtractor(self.features_dim, net_arch={"pi": [], "vf": critic_arch},

@@ -21,7 +21,7 @@ from allocator.baselines import oracle_allocation
 from allocator.codec import CODECS
 from allocator.env import REWARDS, WorkloadAllocationEnv
 from allocator.evaluate import make_states, oracle_ratio
-from allocator.networks import ACTIVATIONS, ACTORS
+from allocator.networks import ACTIVATIONS, ACTORS, activation_class
 from allocator.team import TeamModel, allocation_value
 from mocas_tools.errors import InputError
 from mocas_tools.progress import make_progress
@@ -238,7 +238,6 @@ def policy_for(config: TrainConfig) -> tuple[Any, dict[str, Any]]:
 
 def build_model(team: TeamModel, config: TrainConfig):
     import stable_baselines3
-    import torch
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -247,7 +246,7 @@ def build_model(team: TeamModel, config: TrainConfig):
     # they save, so the vectorised envs share one process.
     vec_env = make_vec_env(WorkloadAllocationEnv, n_envs=config.n_envs, seed=config.seed,
                            vec_env_cls=DummyVecEnv, env_kwargs={"hpm": team, **config.env_kwargs()})
-    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[config.activation]
+    activation = activation_class(config.activation)
     policy, policy_kwargs = policy_for(config)
     policy_kwargs.update(net_arch={"pi": list(config.hidden_sizes), "vf": list(config.hidden_sizes)},
                          activation_fn=activation)
