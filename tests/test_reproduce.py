@@ -157,6 +157,20 @@ def test_bad_tables_are_input_errors_naming_the_table(bad, message):
 
 # --- the comparison with the paper --------------------------------------------------------
 
+@pytest.mark.skipif(not PAPER_TEX.is_file(), reason="the paper's .tex is not beside this checkout")
+def test_each_printed_number_of_the_data_file_stands_in_the_paper():
+    import csv
+    from importlib import resources
+
+    with resources.files(paper_data.DATA_PACKAGE).joinpath(paper_numbers.NUMBERS_FILE).open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len({row["key"] for row in rows}) == len(rows) > 60   # no row shadows another
+    assert all(row["key"] in paper_numbers.PAPER_NUMBERS for row in rows)
+    numbers_in_paper = set(re.findall(r"(?<![\d.])-?\d*\.?\d+(?!\d|\.\d)", PAPER_TEX.read_text()))
+    missing = [(row["key"], row["printed"]) for row in rows if row["printed"] not in numbers_in_paper]
+    assert missing == []
+
+
 def test_matching_is_at_the_printed_rounding():
     assert compare.matches_printed(1.02745, PaperNumber("k", "1.0275", ""))
     assert compare.matches_printed(0.0995447, PaperNumber("k", ".0995", ""))

@@ -15,8 +15,10 @@ checked explanation covers keeps an empty note, and the tests fail on it.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from decimal import ROUND_HALF_UP, Decimal
+from fnmatch import fnmatchcase
 
 import numpy as np
 import pandas as pd
@@ -229,97 +231,145 @@ def _explain_df(entry: Entry, number: PaperNumber, results: Results) -> str:
     return ""
 
 
-def _notes(entries: dict[str, Entry], results: Results) -> None:
-    """Fill each entry's note: checked explanations of mismatches, and the
-    facts a reader needs beside matching ones."""
-    for key, entry in entries.items():
-        number = PAPER_NUMBERS.get(key)
-        parts = key.split(".")
-        notes: list[str] = []
-        if parts[0] in ANOVA_TABLES and number is not None:
-            anova = results.anova[parts[0]]
-            wide = results.tables[ANOVA_TABLES[parts[0]][0]]
-            statistic = parts[-1]
-            if statistic.startswith("df_"):
-                if not entry.match:
-                    notes.append(_explain_df(entry, number, results))
-            elif statistic in RM_STATISTICS:
-                if not entry.match or statistic == "ng2":
-                    notes.append(_explain_rm_statistic(entry, number, wide, anova, statistic))
-                if statistic == "ng2" and entry.match:
-                    notes.append("The paper prints it as eta_p^2 (see the np2 entry).")
-                if statistic == "ms_within_groups" or statistic == "ss_within_groups":
-                    notes.append("'Within groups' is the residual of a between-subjects one-way ANOVA "
-                                 "(total minus tasks, df 60), not a row of the repeated-measures test.")
-        elif parts[0] in ANOVA_TABLES and parts[-1] == "p_gg":
-            anova = results.anova[parts[0]]
-            notes.append(f"Greenhouse-Geisser corrected p (epsilon = {_fmt(anova.epsilon_gg)}); the paper "
-                         f"reports only the uncorrected p = {_fmt(anova.p)}. "
-                         + (f"Corrected, the effect is not significant at the paper's alpha = {PAPER_ALPHA}."
-                            if anova.p_gg >= PAPER_ALPHA > anova.p else ""))
-        elif parts[0] == "posthoc":
-            pair = parts[1]
-            uncorrected, corrected = entries[f"posthoc.{pair}.p"], entries[f"posthoc.{pair}.p_bonferroni"]
-            printed = PAPER_NUMBERS.get(f"posthoc.{pair}.p")
-            if parts[2] == "p" and printed is not None:
-                if uncorrected.match:
-                    notes.append(f"Uncorrected p. Sec. V-A says the post-hoc tests used Bonferroni "
-                                 f"correction, but the printed p is the uncorrected one; corrected "
-                                 f"over the six pairs it is {_fmt(corrected.ours)}.")
-                elif matches_printed(corrected.ours, printed):
-                    notes.append("The printed p is the Bonferroni-corrected one (see p_bonferroni).")
-            if parts[2] == "p_bonferroni" and printed is not None:
-                notes.append("Not printed by the paper: it prints the uncorrected p "
-                             f"({printed.printed}) although it names Bonferroni correction.")
-            if parts[2] == "t" and printed is None:
-                notes.append("Not printed by the paper.")
-        elif parts[0] == "a_vs_b" and number is not None:
-            statistic = parts[-1]
-            # From the results' own tables, so simulated tables (awac study) are explained by their data.
-            wide = pd.concat([results.tables["table_s1"]["A"], results.tables["table_s3"]["B"]], axis=1)
-            if statistic.startswith("df_") and not entry.match:
-                notes.append(_explain_df(entry, number, results))
-            elif statistic in ("np2", "ng2"):
-                notes.append(_explain_rm_statistic(entry, number, wide, results.a_vs_b, statistic))
-            elif not entry.match:
-                notes.append(_rounding_note(number, wide, statistic))
-        elif parts[0] == "friendship" and number is not None:
-            friendship = results.friendship
-            statistic = parts[-1]
-            if statistic.startswith("df_") and not entry.match:
-                notes.append(_explain_df(entry, number, results))
-            if statistic == "np2" and not entry.match and matches_printed(friendship.eta, number):
-                notes.append(f"The printed 'eta_p^2 = 0.036' is eta, the square root of eta squared "
-                             f"(sqrt({_fmt(friendship.eta_squared)}) = {_fmt(friendship.eta)}); eta "
-                             f"squared itself is {_fmt(friendship.eta_squared)}.")
-            if statistic == "eta" and entry.match:
-                notes.append("Printed as 'eta_p^2 = 0.036' (see friendship.np2).")
-            if statistic == "F" and entry.match:
-                welch_matches = matches_printed(friendship.welch_F, number)
-                notes.append(
-                    f"The test is the classic one-way between-groups ANOVA of Task A scores (equal variances "
-                    f"pooled), which is Student's t-test squared (t({friendship.df_error}) = "
-                    f"{_fmt(friendship.t_student)}); Welch's ANOVA gives F = {_fmt(friendship.welch_F)}, "
-                    f"p = {_fmt(friendship.welch_p)}, which "
-                    + ("also matches." if welch_matches else "does not match the paper."))
-        elif parts[0] == "ptrend":
-            notes.append("The paper plots this in Fig. S4 but prints no value.")
-        elif parts[0] in UNPRINTED_DATA_TESTS and number is not None:
-            if entry.ours is None:
-                notes.append("Not reproducible: the paper does not print the data of this test.")
-            elif parts[-1] == "p":
-                df_effect, df_error = UNPRINTED_DATA_TESTS[parts[0]]
-                F = PAPER_NUMBERS[f"{parts[0]}.F"].printed
-                if entry.match:
-                    notes.append(f"Ours is the p that the printed F({df_effect}, {df_error}) = {F} implies; "
-                                 f"consistent. The data are not printed, so F itself cannot be recomputed.")
-                else:
-                    notes.append(f"Inconsistent in the paper: the printed F({df_effect}, {df_error}) = {F} "
-                                 f"implies p = {_fmt(entry.ours)}, not the printed {number.printed}. The data "
-                                 f"are not printed, so neither number can be recomputed.")
-        elif key == "a_vs_b.t":
-            notes.append("Paired t-test of A minus B; t^2 equals the rm-ANOVA F.")
-        entry.note = " ".join(note.strip() for note in notes if note and note.strip())
+def _anova_table_notes(entry: Entry, number: PaperNumber, entries: dict[str, Entry],
+                       results: Results) -> list[str]:
+    table = entry.key.split(".")[0]
+    anova, wide = results.anova[table], results.tables[ANOVA_TABLES[table][0]]
+    statistic = entry.key.split(".")[-1]
+    notes = []
+    if statistic.startswith("df_"):
+        if not entry.match:
+            notes.append(_explain_df(entry, number, results))
+    elif statistic in RM_STATISTICS:
+        if not entry.match or statistic == "ng2":
+            notes.append(_explain_rm_statistic(entry, number, wide, anova, statistic))
+        if statistic == "ng2" and entry.match:
+            notes.append("The paper prints it as eta_p^2 (see the np2 entry).")
+        if statistic == "ms_within_groups" or statistic == "ss_within_groups":
+            notes.append("'Within groups' is the residual of a between-subjects one-way ANOVA "
+                         "(total minus tasks, df 60), not a row of the repeated-measures test.")
+    return notes
+
+
+def _greenhouse_geisser_notes(entry: Entry, number: PaperNumber | None,
+                              entries: dict[str, Entry], results: Results) -> list[str]:
+    anova = results.anova[entry.key.split(".")[0]]
+    return [f"Greenhouse-Geisser corrected p (epsilon = {_fmt(anova.epsilon_gg)}); the paper "
+            f"reports only the uncorrected p = {_fmt(anova.p)}. "
+            + (f"Corrected, the effect is not significant at the paper's alpha = {PAPER_ALPHA}."
+               if anova.p_gg >= PAPER_ALPHA > anova.p else "")]
+
+
+def _posthoc_notes(entry: Entry, number: PaperNumber | None, entries: dict[str, Entry],
+                   results: Results) -> list[str]:
+    _, pair, statistic = entry.key.split(".")
+    uncorrected, corrected = entries[f"posthoc.{pair}.p"], entries[f"posthoc.{pair}.p_bonferroni"]
+    printed = PAPER_NUMBERS.get(f"posthoc.{pair}.p")
+    notes = []
+    if statistic == "p" and printed is not None:
+        if uncorrected.match:
+            notes.append(f"Uncorrected p. Sec. V-A says the post-hoc tests used Bonferroni "
+                         f"correction, but the printed p is the uncorrected one; corrected "
+                         f"over the six pairs it is {_fmt(corrected.ours)}.")
+        elif matches_printed(corrected.ours, printed):
+            notes.append("The printed p is the Bonferroni-corrected one (see p_bonferroni).")
+    if statistic == "p_bonferroni" and printed is not None:
+        notes.append("Not printed by the paper: it prints the uncorrected p "
+                     f"({printed.printed}) although it names Bonferroni correction.")
+    if statistic == "t" and printed is None:
+        notes.append("Not printed by the paper.")
+    return notes
+
+
+def _a_vs_b_notes(entry: Entry, number: PaperNumber, entries: dict[str, Entry],
+                  results: Results) -> list[str]:
+    statistic = entry.key.split(".")[-1]
+    # From the results' own tables, so simulated tables (awac study) are explained by their data.
+    wide = pd.concat([results.tables["table_s1"]["A"], results.tables["table_s3"]["B"]], axis=1)
+    if statistic.startswith("df_") and not entry.match:
+        return [_explain_df(entry, number, results)]
+    if statistic in ("np2", "ng2"):
+        return [_explain_rm_statistic(entry, number, wide, results.a_vs_b, statistic)]
+    if not entry.match:
+        return [_rounding_note(number, wide, statistic)]
+    return []
+
+
+def _friendship_notes(entry: Entry, number: PaperNumber, entries: dict[str, Entry],
+                      results: Results) -> list[str]:
+    friendship = results.friendship
+    statistic = entry.key.split(".")[-1]
+    notes = []
+    if statistic.startswith("df_") and not entry.match:
+        notes.append(_explain_df(entry, number, results))
+    if statistic == "np2" and not entry.match and matches_printed(friendship.eta, number):
+        notes.append(f"The printed 'eta_p^2 = 0.036' is eta, the square root of eta squared "
+                     f"(sqrt({_fmt(friendship.eta_squared)}) = {_fmt(friendship.eta)}); eta "
+                     f"squared itself is {_fmt(friendship.eta_squared)}.")
+    if statistic == "eta" and entry.match:
+        notes.append("Printed as 'eta_p^2 = 0.036' (see friendship.np2).")
+    if statistic == "F" and entry.match:
+        welch_matches = matches_printed(friendship.welch_F, number)
+        notes.append(
+            f"The test is the classic one-way between-groups ANOVA of Task A scores (equal variances "
+            f"pooled), which is Student's t-test squared (t({friendship.df_error}) = "
+            f"{_fmt(friendship.t_student)}); Welch's ANOVA gives F = {_fmt(friendship.welch_F)}, "
+            f"p = {_fmt(friendship.welch_p)}, which "
+            + ("also matches." if welch_matches else "does not match the paper."))
+    return notes
+
+
+def _unprinted_data_notes(entry: Entry, number: PaperNumber, entries: dict[str, Entry],
+                          results: Results) -> list[str]:
+    test = entry.key.split(".")[0]
+    if entry.ours is None:
+        return ["Not reproducible: the paper does not print the data of this test."]
+    if entry.key.split(".")[-1] != "p":
+        return []
+    df_effect, df_error = UNPRINTED_DATA_TESTS[test]
+    F = PAPER_NUMBERS[f"{test}.F"].printed
+    if entry.match:
+        return [f"Ours is the p that the printed F({df_effect}, {df_error}) = {F} implies; "
+                f"consistent. The data are not printed, so F itself cannot be recomputed."]
+    return [f"Inconsistent in the paper: the printed F({df_effect}, {df_error}) = {F} "
+            f"implies p = {_fmt(entry.ours)}, not the printed {number.printed}. The data "
+            f"are not printed, so neither number can be recomputed."]
+
+
+@dataclass(frozen=True)
+class NoteRule:
+    """Entries whose key matches ``pattern`` (fnmatch) get ``note``: a fixed
+    text, or what ``note(entry, paper number, entries, results)`` explains.
+    With ``printed``, only entries of a number the paper prints."""
+
+    pattern: str
+    note: str | Callable[[Entry, PaperNumber | None, dict[str, Entry], Results], list[str]]
+    printed: bool = False
+
+
+# The first rule that matches a key gives its note; a key no rule matches has none.
+NOTE_RULES: tuple[NoteRule, ...] = (
+    *(NoteRule(f"{table}.*", _anova_table_notes, printed=True) for table in ANOVA_TABLES),
+    *(NoteRule(f"{table}.p_gg", _greenhouse_geisser_notes) for table in ANOVA_TABLES),
+    NoteRule("posthoc.*", _posthoc_notes),
+    NoteRule("a_vs_b.*", _a_vs_b_notes, printed=True),
+    NoteRule("friendship.*", _friendship_notes, printed=True),
+    NoteRule("ptrend.*", "The paper plots this in Fig. S4 but prints no value."),
+    *(NoteRule(f"{test}.*", _unprinted_data_notes, printed=True) for test in UNPRINTED_DATA_TESTS),
+    NoteRule("a_vs_b.t", "Paired t-test of A minus B; t^2 equals the rm-ANOVA F."),
+)
+
+
+def _note(entry: Entry, entries: dict[str, Entry], results: Results) -> str:
+    """The entry's note: checked explanations of a mismatch, and the facts a
+    reader needs beside a match (NOTE_RULES)."""
+    number = PAPER_NUMBERS.get(entry.key)
+    for rule in NOTE_RULES:
+        if fnmatchcase(entry.key, rule.pattern) and (number is not None or not rule.printed):
+            notes = [rule.note] if isinstance(rule.note, str) else rule.note(entry, number, entries,
+                                                                             results)
+            return " ".join(note.strip() for note in notes if note and note.strip())
+    return ""
 
 
 def compare(results: Results | None = None) -> dict[str, Entry]:
@@ -337,7 +387,8 @@ def compare(results: Results | None = None) -> dict[str, Entry]:
             if value is not None:
                 entry.match = matches_printed(value, number)
         entries[key] = entry
-    _notes(entries, results)
+    for entry in entries.values():
+        entry.note = _note(entry, entries, results)
     return entries
 
 
