@@ -1,5 +1,5 @@
-"""Pickle-free policy inference: `load_policy(name_or_path).allocate(objective, subjective, current)`,
-and `add_policy` to put a trained policy into the model zoo (mocas_tools.zoo).
+"""Pickle-free policy inference: `load_policy(name_or_path).allocate(objective, subjective, current)`;
+`allocator.zoo.add_policy` puts a trained policy into the model zoo.
 
 A trained allocator is stored as `policy.json` (the network's shape, the
 observation scaling, the allocation bounds and the action codec) and
@@ -22,7 +22,6 @@ from allocator.allocations import AllocationBounds
 from allocator.codec import codec_from_config
 from allocator.env import ObservationScaling
 from allocator.networks import build_actor, build_network  # noqa: F401 - build_network re-exported for older callers
-from allocator.team import HPM_FILE
 from mocas_tools.errors import InputError
 from mocas_tools.weights import load_weights
 
@@ -174,9 +173,6 @@ class AllocatorPolicy:
 
 
 ZOO_KIND = "allocator"
-ZOO_LICENCE = "synthetic data, MIT like the code"
-OWN_DATA_LICENCE = ("terms not stated: trained on an HPM fitted to recordings of people; ask "
-                    "the data's owner before sharing it")
 
 
 def load_policy(name_or_path: str | Path, zoo_root: Path | str | None = None,
@@ -206,8 +202,6 @@ def load_policy(name_or_path: str | Path, zoo_root: Path | str | None = None,
         source = str(folder)
     elif kind == "zoo":
         files = zoo.fetch(str(name_or_path), kind=ZOO_KIND, root=zoo_root)
-        if "config" not in files or "weights" not in files:
-            raise InputError(f"zoo model {name_or_path!r}: no policy config and weights files")
         config_path, weights_path = files["config"], files["weights"]
         source = f"zoo model {name_or_path!r}"
     else:
@@ -238,79 +232,3 @@ def _load_files(config_path: Path, weights_path: Path, source: str) -> Allocator
     except InputError as err:
         raise InputError(f"{source}: {err}") from err
 
-
-def add_policy(name: str, allocator_artifact_folder: Path | str, *,
-               root: Path | str | None = None, description: str = "",
-               licence: str | None = None, overwrite: bool = False) -> dict[str, Any]:
-    """Register a train-allocator artifact's policy.json + policy.pt (verified,
-    and loaded once to prove they work) as a zoo model of kind "allocator", with
-    the setting and HPM it was trained on and its eval.json metrics (the learned
-    method's ratio to the oracle and Bonferroni p against random, keyed by its
-    algorithm: ppo_ratio_to_oracle, p_ppo_vs_random for PPO)."""
-    from allocator.evaluate import p_against
-    from mocas_tools import zoo
-    from mocas_tools.artifacts import listed_path, verify
-
-    folder = Path(allocator_artifact_folder)
-    manifest = verify(folder, TRAIN_STAGE)
-    verified = {folder.resolve(): manifest}   # each artifact of the provenance is hashed once
-    policy = load_policy(folder)
-    learned = policy.algorithm
-    try:
-        evaluation = json.loads(listed_path(manifest, "eval.json").read_text())
-        methods = evaluation["methods"]
-        metrics = {
-            "algorithm": learned,
-            f"{learned}_ratio_to_oracle": float(evaluation[f"{learned}_ratio_to_oracle"]),
-            f"p_{learned}_vs_random": p_against(evaluation, learned),
-            f"{learned}_beats_random": bool(evaluation[f"{learned}_beats_random"]),
-            "states": int(evaluation["states"]), "eval_seed": int(evaluation["seed"]),
-            "p_team_mean": {method: float(values["mean"]) for method, values in methods.items()},
-            "ratio_to_oracle": {method: values["ratio_to_oracle"]
-                                for method, values in methods.items()},
-        }
-    except InputError:
-        raise
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"{folder}: eval.json lacks what the zoo records "
-                         f"({type(err).__name__}: {err})") from err
-    params = manifest["params"]
-    hpm_fingerprint = manifest.get("inputs", {}).get("hpm")
-    trained_on = {
-        "setting": {key: params[key] for key in ("operators", "cameras", "min_cameras",
-                                                 "max_cameras") if key in params},
-        "hpm_fingerprint": hpm_fingerprint,
-        "timesteps": params.get("timesteps"), "n_envs": params.get("n_envs"),
-        f"{learned}_seed": params.get("seed"), "reward": params.get("reward"),
-        "train_allocator_fingerprint": manifest["fingerprint"],
-        "lineage": zoo.lineage(folder, verified),
-    }
-    recorded = policy.config.get("hpm_fingerprint")
-    if recorded is not None and recorded != hpm_fingerprint:
-        raise InputError(f"{folder}: policy.json was trained on HPM {recorded}, but the "
-                         f"artifact's manifest names HPM {hpm_fingerprint}")
-    # Where the HPM came from, when its artifacts are in the same root (a
-    # hand-written hpm.json has none); a present but corrupt one is an error.
-    hpm = zoo.input_manifest(folder, "hpm", "fit-hpm", required=False, cache=verified)
-    # allocator.train copies the HPM it trained on beside the policy.
-    if hpm is not None and HPM_FILE in manifest["files"] and HPM_FILE in hpm["files"]:
-        if manifest["files"][HPM_FILE]["sha256"] != hpm["files"][HPM_FILE]["sha256"]:
-            raise InputError(f"{folder}: its hpm.json is not the hpm.json of the fit-hpm artifact "
-                             f"{hpm['path']} (fingerprint {hpm_fingerprint}) it names")
-    dataset = (zoo.input_manifest(hpm["path"], "dataset", "prepare", required=False,
-                                  cache=verified) if hpm else None)
-    if dataset is not None:
-        origin = zoo.data_origin(dataset, verified)
-        trained_on.update(origin)
-    else:
-        origin = {}
-        trained_on["data"] = "an hpm.json whose artifacts are not beside this allocator"
-    if licence is None:
-        licence = ZOO_LICENCE if zoo.is_synthetic(origin) or dataset is None else OWN_DATA_LICENCE
-    setting = trained_on["setting"]
-    return zoo.add_files(
-        name, ZOO_KIND, {"config": folder / POLICY_CONFIG, "weights": folder / POLICY_WEIGHTS},
-        trained_on=trained_on, metrics=metrics, licence=licence, root=root, overwrite=overwrite,
-        description=description or (
-            f"{learned.upper()} allocator, {setting.get('operators')} operators, {setting.get('cameras')} "
-            f"cameras ({setting.get('min_cameras')}..{setting.get('max_cameras')} each)"))

@@ -1,11 +1,13 @@
-"""The model zoo's APM-specific parts: adding an APM of any registered
-architecture (weights, ONNX graph and a golden input with its output) and
-checking that golden output.
+"""The model zoo's APM kind (`APM_KIND`): an APM of any registered
+architecture, with files ``model`` (husformer.export format), ``onnx`` and
+``golden`` (``.npz``: an input and the model's probabilities for it), made
+from a fit-apm artifact (`add_fit_apm`) or a model (`add_model`), checked by
+its golden output (`check_golden`).
 
-The generic registry (names, entries, sha256-verified `fetch`, `add_files`)
-is `mocas_tools.zoo`, shared with the allocator's policies; it is re-exported
-here so ``husformer.zoo.fetch`` and friends keep working. An APM has files
-``model`` (husformer.export format), ``onnx`` and ``golden`` (``.npz``).
+The registry itself (names, entries, sha256-verified `fetch`, `add_files`,
+`add_artifact`, licences) is `mocas_tools.zoo`, shared with the allocator's
+policies; it is re-exported here so ``husformer.zoo.fetch`` and friends keep
+working.
 """
 
 from __future__ import annotations
@@ -18,18 +20,19 @@ from typing import Any
 
 import numpy as np
 
+from husformer.fit_apm import FINAL_FOLDER, STAGE
 from mocas_tools.errors import InputError
 from mocas_tools.zoo import (KINDS, NAME_PATTERN, REGISTRY_FILE, REGISTRY_VERSION,
-                             SOURCE_ZOO, ZOO_ENV, add_files, fetch, get_entry, is_model_name,
-                             load_registry, model_names, source_zoo, zoo_root)
+                             SOURCE_ZOO, ZOO_ENV, Card, Kind, add_artifact, add_files, fetch,
+                             get_entry, is_model_name, load_registry, model_names, source_zoo,
+                             zoo_root)
 
 __all__ = [  # the generic registry (re-exported), then the APM parts
     "KINDS", "NAME_PATTERN", "REGISTRY_FILE", "REGISTRY_VERSION", "SOURCE_ZOO", "ZOO_ENV",
     "add_files", "fetch", "get_entry", "is_model_name", "load_registry", "model_names",
     "source_zoo", "zoo_root",
     "GOLDEN_OUTPUT", "GOLDEN_TOLERANCE", "golden_input", "add_model", "load_golden",
-    "check_golden", "golden_calibration", "add_fit_apm", "listed_models", "SYNTHETIC_LICENCE",
-    "OWN_DATA_LICENCE",
+    "check_golden", "golden_calibration", "add_fit_apm", "listed_models", "APM_KIND",
 ]
 
 GOLDEN_OUTPUT = "__proba__"  # key of the stored output in golden.npz
@@ -59,6 +62,15 @@ def add_model(name: str, model, *, trained_on: Mapping[str, Any], metrics: Mappi
     ONNX graph, and a golden input with the output this model gives for it."""
     import tempfile
 
+    with tempfile.TemporaryDirectory() as scratch:
+        return add_files(name, "apm", _model_files(model, Path(scratch), golden, info),
+                         trained_on=trained_on, metrics=metrics, licence=licence,
+                         description=description, root=root, overwrite=overwrite)
+
+
+def _model_files(model, folder: Path, golden: Mapping[str, np.ndarray] | None = None,
+                 info: Mapping[str, Any] | None = None) -> dict[str, Path]:
+    """An APM's zoo files, written into ``folder``, by role."""
     import torch
 
     from husformer.export import export_onnx, save_model
@@ -71,16 +83,11 @@ def add_model(name: str, model, *, trained_on: Mapping[str, Any], metrics: Mappi
         ), dim=-1).numpy()
     if GOLDEN_OUTPUT in golden:
         raise InputError(f"golden input may not use the key {GOLDEN_OUTPUT!r}")
-    with tempfile.TemporaryDirectory() as scratch:
-        scratch_path = Path(scratch)
-        save_model(scratch_path / "model.pt", model, info=info)
-        export_onnx(model, scratch_path / "model.onnx")
-        np.savez(scratch_path / "golden.npz", **golden, **{GOLDEN_OUTPUT: proba})
-        return add_files(name, "apm", {"model": scratch_path / "model.pt",
-                                       "onnx": scratch_path / "model.onnx",
-                                       "golden": scratch_path / "golden.npz"},
-                         trained_on=trained_on, metrics=metrics, licence=licence,
-                         description=description, root=root, overwrite=overwrite)
+    save_model(folder / "model.pt", model, info=info)
+    export_onnx(model, folder / "model.onnx")
+    np.savez(folder / "golden.npz", **golden, **{GOLDEN_OUTPUT: proba})
+    return {"model": folder / "model.pt", "onnx": folder / "model.onnx",
+            "golden": folder / "golden.npz"}
 
 
 def load_golden(path: Path | str) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -127,11 +134,6 @@ def check_golden(name: str, root: Path | str | None = None, backend: str = "auto
     return error
 
 
-SYNTHETIC_LICENCE = "synthetic data, MIT like the code"
-OWN_DATA_LICENCE = ("terms not stated: trained on recordings of people; ask the data's owner "
-                    "before sharing it")
-
-
 def _metric_summary(values: Mapping[str, Any]) -> dict[str, float]:
     return {"mean": float(values["mean"]), "sd": float(values["sd"])}
 
@@ -149,23 +151,57 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
                 licence: str | None = None, overwrite: bool = False) -> dict[str, Any]:
     """Register a fit-apm artifact's (verified) final model, trained on every
     participant, or with ``fold`` that fold's model (either one its manifest
-    lists), as an APM zoo model: the architecture, its classes (``labels``),
-    the CV macro-F1 and accuracy
-    (mean, sd over folds) of the artifact's split, a fold's own test metrics,
-    and the data it was trained on (mocas_tools.zoo.data_origin: an awac
-    simulate cohort, or a user's own recordings by their content fingerprint).
+    lists), as an APM zoo model (`fit_apm_card` says what it records).
     ``licence`` defaults to the synthetic data's licence for a simulated
     cohort, and to a note that the terms are unstated otherwise."""
-    from husformer.cv import model_metrics, model_name
-    from husformer.export import model_from_checkpoint, read_checkpoint
-    from husformer.fit_apm import FINAL_FOLDER, STAGE
-    from mocas_tools.artifacts import listed_path, verify
-    from mocas_tools.progress import status
-    from mocas_tools.zoo import data_origin, input_manifest, is_synthetic, lineage
+    return add_artifact(name, "apm", apm_folder, fold=fold, root=root, description=description,
+                        licence=licence, overwrite=overwrite)
 
-    folder = Path(apm_folder)
-    manifest = verify(folder, STAGE)
-    verified = {folder.resolve(): manifest}   # each artifact of the provenance is hashed once
+
+def _fit_apm_metrics(manifest: Mapping[str, Any], part: str, fold: int | None) -> dict[str, Any]:
+    """The metrics an entry records from the artifact's metrics.json and its
+    model's folder (``final/`` or ``fold_K/``)."""
+    from husformer.cv import model_metrics, model_name
+    from mocas_tools.artifacts import listed_path
+
+    overall = json.loads(listed_path(manifest, "metrics.json").read_text())
+    metrics = {
+        "architecture": model_name(overall),
+        "split": overall["split"], "folds": int(overall["folds"]),
+        "cv_macro_f1": _metric_summary(model_metrics(overall)["macro_f1"]),
+        "cv_accuracy": _metric_summary(model_metrics(overall)["accuracy"]),
+        # Over the dataset's classes; an older artifact's metrics.json has neither.
+        **{f"cv_{key}": _metric_summary(overall[key]) for key in ("balanced_accuracy", "auroc")
+           if isinstance(overall.get(key), dict)},
+        "baselines_cv_macro_f1": {
+            model: _metric_summary(overall[model]["macro_f1"])
+            for model in ("majority", "logistic_regression") if model in overall},
+    }
+    own = json.loads(listed_path(manifest, f"{part}/metrics.json").read_text())
+    if fold is None:
+        metrics["final"] = {"epochs": int(own["epochs"]), "windows": int(own["windows"]),
+                            "participants": list(own["trained_on"])}
+    else:
+        metrics["fold"] = int(fold)
+        metrics["fold_test"] = {
+            "accuracy": float(model_metrics(own)["accuracy"]),
+            "macro_f1": float(model_metrics(own)["macro_f1"]),
+            "windows": int(own["windows"]["test"]),
+            "participants": list(own["participants"]["test"])}
+    return metrics
+
+
+def fit_apm_card(folder: Path, manifest: Mapping[str, Any], cache: dict, scratch: Path,
+                 fold: int | None = None) -> Card:
+    """The card of a fit-apm artifact's final model (or ``fold``'s): its
+    architecture, its classes (``labels``), the CV macro-F1 and accuracy (mean,
+    sd over folds) of the artifact's split, a fold's own test metrics, and the
+    data it was trained on (mocas_tools.zoo.data_origin: an awac simulate
+    cohort, or a user's own recordings by their content fingerprint)."""
+    from husformer.export import model_from_checkpoint, read_checkpoint
+    from mocas_tools.artifacts import listed_path
+    from mocas_tools.zoo import data_origin, input_manifest, is_synthetic
+
     models = listed_models(manifest)
     part = FINAL_FOLDER if fold is None else f"fold_{fold}"
     if part not in models:
@@ -177,65 +213,49 @@ def add_fit_apm(name: str, apm_folder: Path | str, fold: int | None = None, *,
                          f"{', '.join(models) or 'no model'}")
     model_path = listed_path(manifest, models[part])
     try:
-        overall = json.loads(listed_path(manifest, "metrics.json").read_text())
-        architecture = model_name(overall)
-        metrics = {
-            "architecture": architecture,
-            "split": overall["split"], "folds": int(overall["folds"]),
-            "cv_macro_f1": _metric_summary(model_metrics(overall)["macro_f1"]),
-            "cv_accuracy": _metric_summary(model_metrics(overall)["accuracy"]),
-            # Over the dataset's classes; an older artifact's metrics.json has neither.
-            **{f"cv_{key}": _metric_summary(overall[key]) for key in ("balanced_accuracy", "auroc")
-               if isinstance(overall.get(key), dict)},
-            "baselines_cv_macro_f1": {
-                model: _metric_summary(overall[model]["macro_f1"])
-                for model in ("majority", "logistic_regression") if model in overall},
-        }
-        if fold is None:
-            final = json.loads(listed_path(manifest, f"{part}/metrics.json").read_text())
-            metrics["final"] = {"epochs": int(final["epochs"]), "windows": int(final["windows"]),
-                                "participants": list(final["trained_on"])}
-        else:
-            fold_metrics = json.loads(listed_path(manifest, f"{part}/metrics.json").read_text())
-            metrics["fold"] = int(fold)
-            metrics["fold_test"] = {
-                "accuracy": float(model_metrics(fold_metrics)["accuracy"]),
-                "macro_f1": float(model_metrics(fold_metrics)["macro_f1"]),
-                "windows": int(fold_metrics["windows"]["test"]),
-                "participants": list(fold_metrics["participants"]["test"])}
+        metrics = _fit_apm_metrics(manifest, part, fold)
     except InputError:
         raise
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise InputError(f"{folder}: metrics.json of the artifact or of {part} lacks what "
                          f"the zoo records ({type(err).__name__}: {err})") from err
-    dataset = input_manifest(folder, "dataset", "prepare", cache=verified)
-    origin = data_origin(dataset, verified)
+    origin = data_origin(input_manifest(folder, "dataset", "prepare", cache=cache), cache)
     checkpoint = read_checkpoint(model_path)
     info = checkpoint.get("info", {})
-    trained_on = {
-        **origin,
-        "fold_train_participants": list(info.get("trained_on", [])),
-        "fold_val_participants": list(info.get("validated_on", [])),
-        "fit_apm_fingerprint": manifest["fingerprint"],
-        "fit_apm_params": {key: value for key, value in manifest["params"].items()
-                           if isinstance(value, (int, float, str, bool, dict))},
-        "lineage": lineage(folder, verified),
-    }
-    if licence is None:
-        licence = SYNTHETIC_LICENCE if is_synthetic(origin) else OWN_DATA_LICENCE
-        if not is_synthetic(origin):
-            status(f"[yellow]zoo: {name} was trained on {origin['data']}; its licence note reads "
-                   f"{licence!r} (--licence states the terms)[/yellow]")
     model = model_from_checkpoint(checkpoint, str(model_path))
     # The classes the model's outputs are, in order (the dataset's, least workload first).
     metrics["labels"] = list(model.config.labels)
-    shown = model.config.display_name  # "Husformer", "LF-LSTM", ...
     which = (f"the final model on all participants (CV over {metrics['folds']} folds, "
              f"{metrics['split']} split)" if fold is None else
              f"fold {fold} of {metrics['folds']} ({metrics['split']} split)")
-    data = (f"the {trained_on['preset']} synthetic cohort" if is_synthetic(origin)
+    data = (f"the {origin['preset']} synthetic cohort" if is_synthetic(origin)
             else origin["data"])
-    return add_model(name, model, trained_on=trained_on, metrics=metrics, licence=licence,
-                     description=description or f"{shown}, {which}, trained on {data} "
-                                                f"(classes {', '.join(model.config.labels)})",
-                     root=root, overwrite=overwrite, info=info)
+    return Card(
+        files=_model_files(model, scratch, info=info), metrics=metrics, origin=origin,
+        trained_on={
+            "fold_train_participants": list(info.get("trained_on", [])),
+            "fold_val_participants": list(info.get("validated_on", [])),
+            "fit_apm_params": {key: value for key, value in manifest["params"].items()
+                               if isinstance(value, (int, float, str, bool, dict))}},
+        description=(f"{model.config.display_name}, {which}, trained on {data} "  # "LF-LSTM", ...
+                     f"(classes {', '.join(model.config.labels)})"))
+
+
+def _check(name: str, files: Mapping[str, Path], root: Path | str | None) -> str | None:
+    if "golden" not in files:
+        return None
+    return (f"{name}: golden output reproduced (max abs difference "
+            f"{check_golden(name, root=root):.2e})")
+
+
+def _headline(metrics: Mapping[str, Any]) -> str:
+    f1 = metrics["cv_macro_f1"]
+    text = (f"{metrics.get('architecture', 'husformer')},macro_f1={f1['mean']:.3f}±"
+            f"{f1['sd']:.3f} ({metrics['split']} CV, {metrics['folds']} folds)")
+    if "fold" in metrics:
+        return f"{text},fold{metrics['fold']}_test_macro_f1={metrics['fold_test']['macro_f1']:.3f}"
+    return f"{text},final model ({metrics['final']['epochs']} epochs, all participants)"
+
+
+APM_KIND = Kind(name="apm", stage=STAGE, roles=("model",), people="recordings of people",
+                card=fit_apm_card, check=_check, headline=_headline)

@@ -20,16 +20,26 @@ e.g. a temporary one in tests.
                  "awac_version": "...", "added": "<iso time>"}]}
 
 Every file's sha256 is checked (by `fetch`) before it is handed out.
+
+One way for every kind of model to be added (`add_artifact`: verify the
+artifact, read its card, default the licence, register), checked (`check`)
+and described (`describe`); a `Kind` says only what differs: the artifact
+stage it is made from, the files it needs to load, how its card (files,
+metrics, training data) is read, what `check` proves beyond the sha256s and
+its headline metrics.
 """
 
 from __future__ import annotations
 
+import importlib
 import importlib.resources
 import json
 import os
 import re
 import shutil
-from collections.abc import Mapping
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -46,7 +56,11 @@ from mocas_tools.errors import InputError
 REGISTRY_FILE = "registry.json"
 REGISTRY_VERSION = 1
 ZOO_ENV = "AWAC_ZOO_DIR"
-KINDS = ("apm", "allocator")
+# Each kind of model by name -> "module:attribute" of its `Kind`, imported on
+# first use: registering a policy never imports husformer, nor an APM allocator.
+KIND_TABLE = {"apm": "husformer.zoo:APM_KIND", "allocator": "allocator.zoo:ALLOCATOR_KIND"}
+KINDS = tuple(KIND_TABLE)
+SYNTHETIC_LICENCE = "synthetic data, MIT like the code"
 NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9._-]{0,99}$")
 # The zoo inside the source tree: where developers add the models that ship.
 SOURCE_ZOO = Path(__file__).resolve().parents[1] / "checkpoints" / "zoo" / "awac_zoo"
@@ -130,6 +144,10 @@ def fetch(name: str, kind: str | None = None, root: Path | str | None = None) ->
             raise InputError(f"zoo model {name!r}: file {record['path']} does not match its "
                              "sha256 in the registry (modified or corrupt)")
         paths[role] = path
+    missing = [role for role in kind_of(kind).roles if role not in paths] if kind else []
+    if missing:
+        raise InputError(f"zoo model {name!r}: no {' and '.join(missing)} file (a {kind} model "
+                         f"needs {', '.join(kind_of(kind).roles)})")
     return paths
 
 
@@ -212,6 +230,128 @@ def _add_files_locked(folder: Path, name: str, kind: str, files: Mapping[str, Pa
     registry["models"] = [e for e in registry["models"] if e["name"] != name] + [entry]
     _write_registry(folder, registry)
     return entry
+
+
+@dataclass(frozen=True)
+class Card:
+    """What a kind reads from an artifact for its zoo entry."""
+
+    files: Mapping[str, Path]        # role -> the file to copy into the zoo
+    metrics: dict[str, Any]
+    trained_on: dict[str, Any]       # the kind's own fields (add_artifact adds the rest)
+    origin: dict[str, Any] | None    # data_origin of its training data; None: not known
+    description: str                 # the default description
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One kind of zoo model: only what differs between kinds."""
+
+    name: str
+    stage: str                       # the stage of the artifacts an entry is added from
+    roles: tuple[str, ...]           # the files it needs to load
+    people: str                      # what a model of people's data was trained on
+    # (artifact folder, its verified manifest, the Verified cache, a scratch
+    # folder, the kind's options) -> its Card
+    card: Callable[..., Card]
+    # (name, fetched files, zoo root) -> the line that `check` prints beyond the sha256s
+    check: Callable[[str, Mapping[str, Path], Path | str | None], str | None]
+    headline: Callable[[Mapping[str, Any]], str]  # its metrics in one line
+
+    @property
+    def own_data_licence(self) -> str:
+        return (f"terms not stated: trained on {self.people}; ask the data's owner before "
+                "sharing it")
+
+
+def kind_of(name: str) -> Kind:
+    """The registered kind ``name`` (imported on first use)."""
+    if name not in KIND_TABLE:
+        raise InputError(f"zoo model kind {name!r}: expected one of {', '.join(KINDS)}")
+    module, attribute = KIND_TABLE[name].split(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+def default_licence(name: str, kind: Kind, origin: Mapping[str, Any] | None) -> str:
+    """The synthetic data's licence, unless the model was trained on people's
+    recordings: then a note that the terms are not stated (and a warning)."""
+    if origin is None or is_synthetic(origin):
+        return SYNTHETIC_LICENCE
+    from mocas_tools.progress import status
+
+    licence = kind.own_data_licence
+    status(f"[yellow]zoo: {name} was trained on {origin['data']}; its licence note reads "
+           f"{licence!r} (--licence states the terms)[/yellow]")
+    return licence
+
+
+def add_artifact(name: str, kind: str, artifact_folder: Path | str, *,
+                 root: Path | str | None = None, description: str = "",
+                 licence: str | None = None, overwrite: bool = False,
+                 **options: Any) -> dict[str, Any]:
+    """Register an artifact of ``kind``'s stage (verified) as a zoo model: the
+    kind's card (its files, metrics and what it was trained on, with
+    ``options``), the artifact's fingerprint and `lineage`, and ``licence``
+    (default: `default_licence`). Nothing is written when it is refused."""
+    from mocas_tools.artifacts import verify
+
+    spec = kind_of(kind)
+    folder = Path(artifact_folder)
+    manifest = verify(folder, spec.stage)
+    cache: Verified = {folder.resolve(): manifest}  # each artifact of the provenance is hashed once
+    with tempfile.TemporaryDirectory() as scratch:
+        card = spec.card(folder, manifest, cache, Path(scratch), **options)
+        trained_on = {**(card.origin or {}), **card.trained_on,
+                      f"{spec.stage.replace('-', '_')}_fingerprint": manifest["fingerprint"],
+                      "lineage": lineage(folder, cache)}
+        return add_files(name, kind, card.files, trained_on=trained_on, metrics=card.metrics,
+                         licence=default_licence(name, spec, card.origin) if licence is None
+                         else licence, description=description or card.description,
+                         root=root, overwrite=overwrite)
+
+
+def check(name: str, root: Path | str | None = None) -> Iterator[str]:
+    """What ``awac zoo check`` proves, a line at a time: every file's sha256,
+    then what the model's kind checks (an APM's golden output, that a policy
+    loads); InputError at the first that fails."""
+    entry = get_entry(name, root)
+    files = fetch(name, root=root)
+    yield f"{name}: {len(files)} files match their sha256"
+    if entry.get("kind") in KIND_TABLE:
+        proof = kind_of(entry["kind"]).check(name, files, root)
+        if proof:
+            yield proof
+
+
+def plain_summary(values: Mapping[str, Any], limit: int = 4) -> str:
+    plain = [f"{key}={value:.3g}" if isinstance(value, float) else f"{key}={value}"
+             for key, value in values.items() if isinstance(value, (int, float, str))]
+    return ",".join(plain[:limit]) or "-"
+
+
+def data_summary(trained_on: Mapping[str, Any]) -> str:
+    keys = ("preset", "seed", "participants", "windows")
+    if any(key in trained_on for key in keys):
+        return plain_summary({key: trained_on[key] for key in keys if key in trained_on})
+    return plain_summary(trained_on)
+
+
+def metrics_summary(kind: str, metrics: Mapping[str, Any]) -> str:
+    """The kind's headline metrics; an entry made by hand or by an older awac
+    (or of no known kind) falls back to its plain values."""
+    try:
+        if kind in KIND_TABLE:
+            return kind_of(kind).headline(metrics)
+    except (KeyError, TypeError, ValueError):
+        pass
+    return plain_summary(metrics)
+
+
+def describe(entry: Mapping[str, Any]) -> str:
+    """An entry's model card in one line: name, kind, data, headline metrics."""
+    kind = entry.get("kind", "?")
+    return (f"{entry['name']}\t{kind}\tdata: {data_summary(entry.get('trained_on', {}))}\t"
+            f"metrics: {metrics_summary(kind, entry.get('metrics', {}))}")
 
 
 def resolve_name_or_path(name_or_path: str | os.PathLike, root: Path | str | None = None

@@ -242,7 +242,7 @@ def test_evaluate_with_another_hpm_says_so_and_records_it(chain, capsys):
 
 
 def test_zoo_add_allocator_refuses_a_policy_whose_hpm_is_not_its_fit_hpm(chain, tmp_path):
-    from allocator.policy import add_policy
+    from allocator.zoo import add_policy
 
     files = {name: (chain.allocator / name).read_bytes()
              for name in ("policy.json", "policy.pt", "eval.json")}
@@ -274,19 +274,21 @@ def test_zoo_add_apm_takes_a_model_of_your_own_recordings(chain, tmp_path, capsy
     assert chain_record["stage"] == "fit-apm" and chain_record["fingerprint"] == fingerprint_of(chain.apm)
     assert chain_record["inputs"]["dataset"]["inputs"] == {
         artifacts.RECORDINGS_CONTENT_INPUT: {"fingerprint": recordings, "artifact": None}}
-    assert entry["licence"] == zoo.OWN_DATA_LICENCE
+    assert entry["licence"] == zoo.APM_KIND.own_data_licence
+    assert entry["licence"].startswith("terms not stated: trained on recordings of people")
     assert zoo.check_golden("x", root=target) <= zoo.GOLDEN_TOLERANCE
     assert load_pretrained("x", zoo_root=target, backend="torch").labels == ["low", "medium", "high"]
 
 
 def test_zoo_add_allocator_records_the_recordings_behind_its_hpm(chain, tmp_path):
-    from allocator.policy import OWN_DATA_LICENCE, add_policy
+    from allocator.zoo import ALLOCATOR_KIND, add_policy
 
     entry = add_policy("y", chain.allocator, root=tmp_path / "zoo")
     recordings = artifacts.verify(chain.dataset)["inputs"][artifacts.RECORDINGS_CONTENT_INPUT]
     assert entry["trained_on"]["recordings_fingerprint"] == recordings
     assert entry["trained_on"]["hpm_fingerprint"] == fingerprint_of(chain.fixture_hpm)
-    assert entry["licence"] == OWN_DATA_LICENCE
+    assert entry["licence"] == ALLOCATOR_KIND.own_data_licence
+    assert entry["licence"].startswith("terms not stated: trained on an HPM fitted to recordings")
 
 
 def test_zoo_entries_hash_each_artifact_of_their_provenance_once(chain, tmp_path, monkeypatch):
@@ -294,7 +296,7 @@ def test_zoo_entries_hash_each_artifact_of_their_provenance_once(chain, tmp_path
     sides; each is verified (hashed) once per entry, not once per side."""
     from collections import Counter
 
-    from allocator.policy import add_policy
+    from allocator.zoo import add_policy
     from husformer.zoo import add_fit_apm
 
     hashed = Counter()
@@ -389,7 +391,7 @@ def test_a_policy_loaded_by_path_is_checked(chain, tmp_path):
 
 def test_a_name_that_is_also_a_folder_here_is_refused(chain, tmp_path, monkeypatch):
     from allocator import load_policy
-    from allocator.policy import add_policy
+    from allocator.zoo import add_policy
     from husformer import load_pretrained
     from husformer.zoo import add_fit_apm
 

@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from allocator.policy import (POLICY_CONFIG, POLICY_FORMAT, POLICY_FORMAT_VERSION,
-                              POLICY_WEIGHTS, add_policy, build_network, load_policy)
+                              POLICY_WEIGHTS, build_network, load_policy)
+from allocator.zoo import add_policy
 from awac.cli import main
 from husformer import Husformer, HusformerConfig, load_pretrained
 from husformer import zoo as apm_zoo
@@ -252,6 +253,32 @@ def test_tampered_files_and_unknown_names_are_refused(filled_zoo, tmp_path):
         load_policy("tiny-apm", zoo_root=root)
     with pytest.raises(InputError, match=r"unknown zoo model 'nope' \(known: tiny-apm, tiny-allocator\)"):
         zoo.fetch("nope", root=root)
+
+
+def test_an_entry_without_the_files_its_kind_loads_from_is_refused(filled_zoo, tmp_path):
+    root, _, _ = filled_zoo
+    zoo.add_files("half", "allocator", {"config": root / "tiny-allocator" / POLICY_CONFIG},
+                  root=tmp_path, trained_on={}, metrics={}, licence="test")
+    with pytest.raises(InputError, match="'half': no weights file"):
+        load_policy("half", zoo_root=tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, other", [("allocator", "husformer"), ("apm", "allocator")])
+def test_registering_one_kind_imports_nothing_of_the_other(artifacts, tmp_path, kind, other):
+    import subprocess
+    import sys
+
+    script = ("import sys\nfrom mocas_tools import zoo\n"
+              "zoo.add_artifact('m', sys.argv[1], sys.argv[2], root=sys.argv[3], "
+              "**({'fold': 0} if sys.argv[1] == 'apm' else {}))\n"
+              "print(sorted({name.split('.')[0] for name in sys.modules}))\n")
+    folder = artifacts["allocator" if kind == "allocator" else "apm"]
+    done = subprocess.run([sys.executable, "-c", script, kind, str(folder), str(tmp_path)],
+                          capture_output=True, text=True, check=True)
+    imported = done.stdout.strip().splitlines()[-1]
+    assert zoo.get_entry("m", tmp_path)["kind"] == kind
+    assert f"'{other}'" not in imported and ("'allocator'" if kind == "allocator" else "'husformer'") in imported
 
 
 @pytest.mark.slow

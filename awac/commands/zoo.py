@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
 from awac.cli import add_command
 
@@ -33,7 +32,7 @@ unless --zoo DIR is given; checkpoints/zoo/build_zoo.sh rebuilds the shipped zoo
 --zoo DIR (or $AWAC_ZOO_DIR for list/show/check) reads another zoo folder of
 the same layout."""
 
-ADD_ACTIONS = ("add-apm", "add-allocator")
+ADD_ACTIONS = {"add-apm": "apm", "add-allocator": "allocator"}  # action -> the kind it adds
 
 
 def register(subparsers, common: argparse.ArgumentParser) -> None:
@@ -61,38 +60,6 @@ def register(subparsers, common: argparse.ArgumentParser) -> None:
                              "that the terms are not stated)")
 
 
-def _summary(values: dict[str, Any], limit: int = 4) -> str:
-    plain = [f"{key}={value:.3g}" if isinstance(value, float) else f"{key}={value}"
-             for key, value in values.items() if isinstance(value, (int, float, str))]
-    return ",".join(plain[:limit]) or "-"
-
-
-def _data_summary(trained_on: dict[str, Any]) -> str:
-    keys = ("preset", "seed", "participants", "windows")
-    if any(key in trained_on for key in keys):
-        return _summary({key: trained_on[key] for key in keys if key in trained_on})
-    return _summary(trained_on)
-
-
-def _metrics_summary(kind: str, metrics: dict[str, Any]) -> str:
-    try:
-        if kind == "apm":
-            f1 = metrics["cv_macro_f1"]
-            text = (f"{metrics.get('architecture', 'husformer')},macro_f1={f1['mean']:.3f}±"
-                    f"{f1['sd']:.3f} ({metrics['split']} CV, {metrics['folds']} folds)")
-            if "fold" in metrics:
-                return (f"{text},fold{metrics['fold']}_test_macro_f1="
-                        f"{metrics['fold_test']['macro_f1']:.3f}")
-            return f"{text},final model ({metrics['final']['epochs']} epochs, all participants)"
-        if kind == "allocator":
-            p_value = metrics.get("p_ppo_vs_random")
-            return (f"ppo/oracle={metrics['ppo_ratio_to_oracle']:.4f},p_vs_random="
-                    f"{'n/a' if p_value is None else format(p_value, '.2g')}")
-    except (KeyError, TypeError, ValueError):
-        pass  # an entry made by hand or by an older awac: fall back to its plain values
-    return _summary(metrics)
-
-
 def _add(args: argparse.Namespace) -> Path:
     from mocas_tools import zoo
     from mocas_tools.errors import InputError
@@ -102,28 +69,20 @@ def _add(args: argparse.Namespace) -> Path:
     if not args.name:
         raise InputError(f"zoo {args.action} needs --name NAME")
     target_zoo = args.zoo if args.zoo is not None else zoo.source_zoo()
-    if args.action == "add-apm":
-        from husformer.zoo import add_fit_apm
-
-        entry = add_fit_apm(args.name, args.target, args.fold, root=target_zoo,
-                            description=args.description, overwrite=args.overwrite,
-                            licence=args.licence)
-    else:
-        from allocator.policy import add_policy
-
-        if args.fold is not None:
-            raise InputError("zoo add-allocator takes no --fold")
-        entry = add_policy(args.name, args.target, root=target_zoo,
-                           description=args.description, overwrite=args.overwrite,
-                           licence=args.licence)
+    options = {} if args.fold is None else {"fold": args.fold}
+    if args.action == "add-allocator" and options:
+        raise InputError("zoo add-allocator takes no --fold")
+    entry = zoo.add_artifact(args.name, ADD_ACTIONS[args.action], args.target, root=target_zoo,
+                             description=args.description, overwrite=args.overwrite,
+                             licence=args.licence, **options)
     folder = Path(target_zoo) / entry["name"]
     print(f"{entry['name']}\t{entry['kind']}\tadded to {target_zoo}\t"
-          f"metrics: {_metrics_summary(entry['kind'], entry['metrics'])}")
+          f"metrics: {zoo.metrics_summary(entry['kind'], entry['metrics'])}")
     return folder
 
 
 def run(args: argparse.Namespace) -> Path | None:
-    from husformer import zoo
+    from mocas_tools import zoo
     from mocas_tools.errors import InputError
 
     if args.action in ADD_ACTIONS:
@@ -136,10 +95,7 @@ def run(args: argparse.Namespace) -> Path | None:
         if args.target:
             raise InputError("zoo list takes no NAME")
         for entry in zoo.load_registry(args.zoo)["models"]:
-            kind = entry.get("kind", "?")
-            print(f"{entry['name']}\t{kind}\t"
-                  f"data: {_data_summary(entry.get('trained_on', {}))}\t"
-                  f"metrics: {_metrics_summary(kind, entry.get('metrics', {}))}")
+            print(zoo.describe(entry))
         return None
     if not args.target:
         raise InputError(f"zoo {args.action} needs a model NAME "
@@ -147,16 +103,6 @@ def run(args: argparse.Namespace) -> Path | None:
     if args.action == "show":
         print(json.dumps(zoo.get_entry(args.target, args.zoo), indent=2))
         return None
-    entry = zoo.get_entry(args.target, args.zoo)
-    files = zoo.fetch(args.target, root=args.zoo)
-    print(f"{args.target}: {len(files)} files match their sha256")
-    if entry.get("kind") == "apm" and "golden" in files:
-        error = zoo.check_golden(args.target, root=args.zoo)
-        print(f"{args.target}: golden output reproduced (max abs difference {error:.2e})")
-    if entry.get("kind") == "allocator":
-        from allocator.policy import load_policy
-
-        policy = load_policy(args.target, zoo_root=args.zoo)
-        print(f"{args.target}: policy loads ({policy.operators} operators, "
-              f"{policy.bounds.cameras} cameras)")
+    for line in zoo.check(args.target, args.zoo):
+        print(line)
     return None
