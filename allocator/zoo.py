@@ -52,13 +52,8 @@ def policy_card(folder: Path, manifest: Mapping[str, Any], cache: dict, scratch:
 
     policy = load_policy(folder)
     learned = policy.algorithm
-    try:
-        metrics = _eval_metrics(json.loads(listed_path(manifest, "eval.json").read_text()), learned)
-    except InputError:
-        raise
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"{folder}: eval.json lacks what the zoo records "
-                         f"({type(err).__name__}: {err})") from err
+    metrics = zoo.recorded(folder, "eval.json", lambda: _eval_metrics(
+        json.loads(listed_path(manifest, "eval.json").read_text()), learned))
     params = manifest["params"]
     hpm_fingerprint = manifest.get("inputs", {}).get("hpm")
     recorded = policy.config.get("hpm_fingerprint")

@@ -200,7 +200,7 @@ def fit_apm_card(folder: Path, manifest: Mapping[str, Any], cache: dict, scratch
     cohort, or a user's own recordings by their content fingerprint)."""
     from husformer.export import model_from_checkpoint, read_checkpoint
     from mocas_tools.artifacts import listed_path
-    from mocas_tools.zoo import data_origin, input_manifest, is_synthetic
+    from mocas_tools.zoo import data_origin, input_manifest, is_synthetic, recorded
 
     models = listed_models(manifest)
     part = FINAL_FOLDER if fold is None else f"fold_{fold}"
@@ -212,13 +212,8 @@ def fit_apm_card(folder: Path, manifest: Mapping[str, Any], cache: dict, scratch
         raise InputError(f"{folder}: its manifest lists {what}; it lists "
                          f"{', '.join(models) or 'no model'}")
     model_path = listed_path(manifest, models[part])
-    try:
-        metrics = _fit_apm_metrics(manifest, part, fold)
-    except InputError:
-        raise
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"{folder}: metrics.json of the artifact or of {part} lacks what "
-                         f"the zoo records ({type(err).__name__}: {err})") from err
+    metrics = recorded(folder, f"metrics.json of the artifact or of {part}",
+                       lambda: _fit_apm_metrics(manifest, part, fold))
     origin = data_origin(input_manifest(folder, "dataset", "prepare", cache=cache), cache)
     checkpoint = read_checkpoint(model_path)
     info = checkpoint.get("info", {})

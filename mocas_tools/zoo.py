@@ -285,6 +285,18 @@ def default_licence(name: str, kind: Kind, origin: Mapping[str, Any] | None) -> 
     return licence
 
 
+def recorded(folder: Path | str, what: str, read: Callable[[], Any]) -> Any:
+    """``read()`` of an artifact's files for its card, with a file that lacks
+    what the zoo records (a key, a type, a file) as one InputError naming ``what``."""
+    try:
+        return read()
+    except InputError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"{folder}: {what} lacks what the zoo records "
+                         f"({type(err).__name__}: {err})") from err
+
+
 def add_artifact(name: str, kind: str, artifact_folder: Path | str, *,
                  root: Path | str | None = None, description: str = "",
                  licence: str | None = None, overwrite: bool = False,

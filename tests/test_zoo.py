@@ -263,6 +263,19 @@ def test_an_entry_without_the_files_its_kind_loads_from_is_refused(filled_zoo, t
         load_policy("half", zoo_root=tmp_path)
 
 
+def test_an_artifact_whose_metrics_lack_what_the_zoo_records_is_refused(artifacts, tmp_path):
+    def fill(folder):
+        for name in (POLICY_CONFIG, POLICY_WEIGHTS):
+            shutil.copyfile(artifacts["allocator"] / name, folder / name)
+        (folder / "eval.json").write_text(json.dumps({"methods": {}}))
+
+    bare = _artifact(tmp_path, "checkpoints/allocator", "allocator", "train-allocator",
+                     {"operators": 2}, {}, fill)
+    with pytest.raises(InputError, match=r"eval.json lacks what the zoo records \(KeyError"):
+        add_policy("bare", bare.path, root=tmp_path / "zoo")
+    assert not (tmp_path / "zoo").exists()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("kind, other", [("allocator", "husformer"), ("apm", "allocator")])
 def test_registering_one_kind_imports_nothing_of_the_other(artifacts, tmp_path, kind, other):
