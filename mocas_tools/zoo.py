@@ -1,9 +1,9 @@
 """The model zoo's registry: shipped models by name, with sha256-verified files.
 
 Generic over the kinds of model (an APM from husformer, an allocator policy),
-so it sits in the bottom layer: `husformer.zoo` adds the APM-specific parts
-(ONNX export and golden output) and `allocator.policy` loads policies by name,
-and neither needs the other.
+so it sits in the bottom layer: `husformer.zoo` (APM_KIND: ONNX export and
+golden output) and `allocator.zoo` (ALLOCATOR_KIND) are the two kinds,
+imported by name only when one is asked for, and neither needs the other.
 
 The registry (``registry.json``) and its files live in the package
 ``awac_zoo`` (source: ``checkpoints/zoo/awac_zoo/``), which is part of the
