@@ -17,7 +17,7 @@ from allocator.allocations import AllocationBounds
 from allocator.baselines import oracle_allocation
 from allocator.methods import EvaluationStates, Method, make_states, policy_method, registered
 from allocator.team import TeamModel, allocation_value
-from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 
 SIGNIFICANCE = 0.01
 # What the learned method is compared with in eval.json's summary keys.
@@ -79,21 +79,24 @@ def statistics(p_team: dict[str, np.ndarray]) -> dict[str, Any]:
     return {"rm_anova": anova_out, "pairwise_ttests_bonferroni": tests}
 
 
+# Random states of an evaluation (evaluate's --states, train-allocator's --eval-states).
+STATES = 10_000
 # The evaluation holds every state's table of predicted performance per
 # allocation in memory at once, so its size is bounded.
 MAX_STATES = 1_000_000
 
 
-def check_states(states: int, option: str = "--states") -> None:
-    """InputError for a state count the statistics or the memory cannot take."""
+def check_states(states: int, name: str = "states") -> None:
+    """A SettingError (about setting ``name``) for a state count the
+    statistics or the memory cannot take."""
     if not 2 <= states <= MAX_STATES:
-        raise InputError(f"{option} {states}: need 2 to {MAX_STATES:,} states (2 for the "
-                         "statistics; memory grows with the count)")
+        raise SettingError(name, states, f"need 2 to {MAX_STATES:,} states (2 for the "
+                           "statistics; memory grows with the count)")
 
 
 def evaluate_methods(team: TeamModel, bounds: AllocationBounds,
                      learned: dict[str, Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] | None = None,
-                     states: int = 10_000, seed: int = 0,
+                     states: int = STATES, seed: int = 0,
                      methods: dict[str, Method] | None = None) -> dict[str, Any]:
     """The eval.json document. `learned` maps a learned method's name (its
     algorithm: "ppo", ...) to its batch `allocate(objective, subjective,

@@ -20,10 +20,9 @@ from allocator.allocations import AllocationBounds
 from allocator.baselines import oracle_allocation
 from allocator.codec import CODECS
 from allocator.env import REWARDS, WorkloadAllocationEnv
-from allocator.evaluate import make_states, oracle_ratio
+from allocator.evaluate import STATES, make_states, oracle_ratio
 from allocator.networks import ACTIVATIONS, ACTORS
 from allocator.team import TeamModel, allocation_value
-from mocas_tools.errors import InputError
 from mocas_tools.progress import make_progress
 from mocas_tools.settings import SettingError, check_settings, setting
 
@@ -50,11 +49,12 @@ ALGORITHMS = {"ppo": "PPO", "a2c": "A2C"}
 ALGORITHM_DEFAULTS = {"a2c": {"n_steps": 16, "learning_rate": 1e-3}}
 
 
-@dataclass
-class TrainConfig:
-    """Everything that shapes a trained allocator. Fields declared with
-    `mocas_tools.settings.setting` are train-allocator options (the CLI is
-    derived from them by awac.cli.add_settings_options)."""
+@dataclass(kw_only=True)
+class TrainSettings:
+    """What a user chooses of a trained allocator: train-allocator's options
+    (awac.cli derives them from these `mocas_tools.settings.setting` fields)
+    and the parameters of ``awac.stages.train_allocator``. `TrainConfig`
+    adds the training internals and fills in the defaults given as None."""
 
     operators: int = setting(2, "human operators n", minimum=1)
     cameras: int = setting(6, "cameras W shared by the team", minimum=1)
@@ -67,15 +67,31 @@ class TrainConfig:
     codec: str = setting("scores", "action codec: index (one action per feasible allocation) or "
                          "scores (per-operator scores decoded by the knapsack programme)",
                          choices=tuple(CODECS))
-    actor: str = setting("per-operator", "actor network: per-operator (one MLP shared by the "
-                         "operators; scores codec only) or mlp (the whole observation; the "
-                         "default with --codec index)", choices=ACTORS)
-    max_sets: int = 3
+    # None: by the codec (default_actor).
+    actor: str | None = setting(None, "actor network: per-operator (one MLP shared by the "
+                                "operators; scores codec only) or mlp (the whole observation) "
+                                "(default: per-operator, mlp with --codec index)",
+                                choices=ACTORS, nullable=True)
     transition_noise_sd: float = setting(0.0, "sd of Gaussian noise added to CWL transitions",
                                          minimum=0, flag="noise-sd")
-    timesteps: int = setting(100_000, "environment steps of training", minimum=1)
+    # None: by team size (team_defaults).
+    timesteps: int | None = setting(None, "environment steps of training (default: by team "
+                                    "size)", minimum=1, nullable=True)
     n_envs: int = setting(8, "vectorised environments", minimum=1)
-    seed: int = 0
+    seed: int = setting(0, "random seed")
+
+    def __post_init__(self) -> None:
+        check_settings(self, "TrainConfig")
+
+
+@dataclass(kw_only=True)
+class TrainConfig(TrainSettings):
+    """Everything that shapes a trained allocator: the `TrainSettings` a
+    user chooses, with their by-team-size and by-codec defaults filled in,
+    and the training internals below (their values measured in
+    docs/allocator.md)."""
+
+    max_sets: int = 3
     learning_rate: float = 3e-3
     learning_rate_final: float = 1e-4
     n_steps: int = 256
@@ -94,6 +110,10 @@ class TrainConfig:
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
+        if self.actor is None:
+            self.actor = default_actor(self.codec)
+        if self.timesteps is None:
+            self.timesteps = team_defaults(self.bounds())["timesteps"]
         check_settings(self, "TrainConfig")
         if self.actor == "per-operator" and self.codec != "scores":
             # A SettingError, so that the CLI names the option (--actor) as typed.
@@ -103,16 +123,20 @@ class TrainConfig:
     @classmethod
     def for_team(cls, operators: int = 2, cameras: int = 6, min_cameras: int = 1,
                  max_cameras: int = 5, **overrides: Any) -> TrainConfig:
-        """The defaults for this team size (team_defaults), then `overrides`; the
-        index codec's actor defaults to the MLP (per-operator scores need the
-        score codec)."""
+        """The defaults for this team size (team_defaults) and algorithm, then
+        `overrides` (one given as None keeps its default)."""
         bounds = AllocationBounds(operators, cameras, min_cameras, max_cameras)
-        if overrides.get("codec") == "index":
-            overrides.setdefault("actor", "mlp")
+        overrides = {name: value for name, value in overrides.items() if value is not None}
         algorithm = overrides.get("algorithm", cls.algorithm)
         return cls(operators=operators, cameras=cameras, min_cameras=min_cameras,
                    max_cameras=max_cameras, **{**team_defaults(bounds),
                                                **ALGORITHM_DEFAULTS.get(algorithm, {}), **overrides})
+
+    @classmethod
+    def from_settings(cls, settings: TrainSettings) -> TrainConfig:
+        """The config a train-allocator run trains with: its settings with the
+        defaults for its team size (`for_team`)."""
+        return cls.for_team(**asdict(settings))
 
     def bounds(self) -> AllocationBounds:
         return AllocationBounds(self.operators, self.cameras, self.min_cameras, self.max_cameras)
@@ -125,6 +149,12 @@ class TrainConfig:
 
     def to_params(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def default_actor(codec: str) -> str:
+    """The actor network when none is chosen: per-operator scores need the
+    score codec, so the index codec's is the MLP."""
+    return "per-operator" if codec == "scores" else "mlp"
 
 
 def team_defaults(bounds: AllocationBounds) -> dict[str, Any]:
@@ -346,7 +376,7 @@ HPM_COPY = "hpm.json"
 
 
 def train_allocator_artifact(hpm: Path | str, config: TrainConfig, root: Path | str,
-                             eval_states: int = 10_000, force: bool = False,
+                             eval_states: int = STATES, force: bool = False,
                              show_progress: bool = True) -> Path:
     """The train-allocator stage: training, export, and the final evaluation,
     written as ROOT/checkpoints/allocator/allocator-<fingerprint>/."""
@@ -359,9 +389,7 @@ def train_allocator_artifact(hpm: Path | str, config: TrainConfig, root: Path | 
     from mocas_tools.artifacts import build, plan
 
     team = load_team_model(hpm)
-    if config.timesteps < 1 or config.n_envs < 1:
-        raise InputError(f"--timesteps {config.timesteps} / --n-envs {config.n_envs}: need >= 1")
-    check_states(eval_states, "--eval-states")
+    check_states(eval_states, "eval_states")
     # Building one env checks the bounds and the action count before anything is written.
     WorkloadAllocationEnv(team, **config.env_kwargs())
     artifact = plan(Path(root) / "checkpoints" / "allocator", "allocator", ALLOCATOR_STAGE,

@@ -21,6 +21,8 @@ from typing import Any
 # Command name -> "module:attribute" of its mocas_tools.stage.Stage, in pipeline order.
 STAGES = {
     "fit-hpm": "hpm_fit.stage:STAGE",
+    "train-allocator": "allocator.stage:TRAIN_ALLOCATOR",
+    "evaluate": "allocator.stage:EVALUATE",
 }
 
 # Commands that are tools around the artifacts (listing, checking, converting
