@@ -105,8 +105,8 @@ across methods and Bonferroni-corrected paired t-tests (pingouin)."""
 class EvaluateSettings:
     """What an evaluate run scores, against which HPM, on how many states."""
 
-    allocator: str = setting(help="a train-allocator artifact folder, or a zoo policy name "
-                             "(with --hpm)")
+    allocator: str | Path = setting(help="a train-allocator artifact folder, or a zoo policy "
+                                    "name (with --hpm)", parse=str, metavar="ALLOCATOR")
     states: int = setting(STATES, "random initial states")
     hpm: Path | None = setting(None, "score against this HPM instead of the one the allocator "
                                "was trained on", nullable=True)

@@ -20,6 +20,7 @@ from typing import Any
 
 # Command name -> "module:attribute" of its mocas_tools.stage.Stage, in pipeline order.
 STAGES = {
+    "fit-apm": "husformer.stage:STAGE",
     "fit-hpm": "hpm_fit.stage:STAGE",
     "train-allocator": "allocator.stage:TRAIN_ALLOCATOR",
     "evaluate": "allocator.stage:EVALUATE",

@@ -10,12 +10,20 @@
   ``ROOT/checkpoints/apm/apm-<model>-<fingerprint>/``) is built from the fold
   artifacts and the final model of the same settings;
   ``husformer.load_pretrained(<it>)`` loads its final model.
+
+Each step is a function: `cross_validate` (every fold, the final model, the
+merge), `train_folds` (some folds, as separate jobs), `train_final_model`
+(--final-only) and `merge_trained_folds` (--merge); `fit_apm` runs the one
+that the command's options name (the fit-apm stage, husformer.stage).
 """
 
 from __future__ import annotations
 
+import functools
 import json
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from husformer.settings import FitSettings, Hardware
 
@@ -30,28 +38,106 @@ FINAL_FOLDER = "final"  # the final model's folder in the merged artifact (husfo
 def fit_apm(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,
             root: Path | str, folds: list[int] | None = None, merge: bool = False,
             final: bool = False, force: bool = False) -> Path | None:
-    """Train (or reuse) the wanted folds and, when every fold is there, the
-    final model, and merge them. Returns the merged artifact, the last fold's
-    artifact when only some folds were asked for, the final model's artifact
-    with ``final`` (the --final-only step), or None in a helper rank of a
-    distributed fit. With ``settings.final_model`` false no final model is
-    trained: the merged artifact is the cross-validation alone.
-
-    In a distributed fit every rank trains, only rank 0 writes, merges and
-    publishes, and the other ranks end only once it has."""
-    from husformer.training import wait_for_rank_zero
-
-    result = _fit_apm(dataset_path, settings, hardware, root, folds, merge, final, force)
-    wait_for_rank_zero()
-    return result
-
-
-def _fit_apm(dataset_path, settings, hardware, root, folds, merge, final, force):
-    from husformer.folds import make_folds
-    from mocas_tools.artifacts import build, plan, verify
+    """One of fit-apm's steps, as its options say: without any,
+    `cross_validate` (every fold, the final model, the merge); ``folds``:
+    `train_folds` (or `cross_validate` when they are all of them); ``final``:
+    `train_final_model` (the --final-only step); ``merge``: `merge_trained_folds`.
+    Returns what that step returns."""
     from mocas_tools.errors import InputError
-    from mocas_tools.progress import status
-    from mocas_tools.windows import dataset_labels, read_windows
+
+    if sum(bool(option) for option in (merge, final, folds)) > 1:
+        raise InputError("--fold, --final-only and --merge are separate steps; give one of them")
+    if merge:
+        return merge_trained_folds(dataset_path, settings, hardware, root, force)
+    if final:
+        return train_final_model(dataset_path, settings, hardware, root, force)
+    if folds and len(_wanted_folds(folds, settings)) < settings.folds:
+        return train_folds(dataset_path, settings, hardware, root, folds, force)
+    return cross_validate(dataset_path, settings, hardware, root, force)
+
+
+def _after_rank_zero(step):
+    """In a distributed fit every rank trains, only rank 0 writes, merges and
+    publishes, and the other ranks end only once it has."""
+    @functools.wraps(step)
+    def step_then_wait(*args, **kwargs):
+        from husformer.training import wait_for_rank_zero
+
+        result = step(*args, **kwargs)
+        wait_for_rank_zero()
+        return result
+
+    return step_then_wait
+
+
+@_after_rank_zero
+def cross_validate(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,
+                   root: Path | str, force: bool = False) -> Path | None:
+    """Train (or reuse) every fold and the final model, and merge them: the
+    merged artifact's path (None in a helper rank of a distributed fit). With
+    ``settings.final_model`` false no final model is trained: the merged
+    artifact is the cross-validation alone."""
+    planned = _plan_artifacts(dataset_path, settings, root)
+    if not force and _up_to_date(planned.merged):
+        return planned.merged.path
+    windows, helper_best_epochs = _train_folds(planned, range(settings.folds), settings,
+                                               hardware, force)
+    return _merged(planned, settings, hardware, force, windows, helper_best_epochs)
+
+
+@_after_rank_zero
+def train_folds(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,
+                root: Path | str, folds: list[int], force: bool = False) -> Path | None:
+    """Train (or reuse) these folds (0-based), for folds run as separate jobs:
+    the last one's artifact path (None in a helper rank)."""
+    planned = _plan_artifacts(dataset_path, settings, root)
+    wanted = _wanted_folds(folds, settings)
+    _train_folds(planned, wanted, settings, hardware, force)
+    return None if _helper_rank() else planned.folds[wanted[-1]].path
+
+
+@_after_rank_zero
+def train_final_model(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,
+                      root: Path | str, force: bool = False) -> Path | None:
+    """Train (or reuse) the final model of folds already trained (the
+    --final-only step): its artifact's path (None in a helper rank)."""
+    from mocas_tools.errors import InputError
+
+    planned = _plan_artifacts(dataset_path, settings, root)
+    if not settings.final_model:
+        raise InputError("--final-only with --no-final-model: nothing to train")
+    _require_trained(planned, "--final-only")
+    final_artifact = _build_final(planned.dataset, planned.folds, settings, hardware, force)
+    return None if _helper_rank() else final_artifact.path
+
+
+@_after_rank_zero
+def merge_trained_folds(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,
+                        root: Path | str, force: bool = False) -> Path | None:
+    """Merge the folds already trained with these settings (the --merge
+    step), training the final model if it is not: the merged artifact's path
+    (None in a helper rank)."""
+    planned = _plan_artifacts(dataset_path, settings, root)
+    if not force and _up_to_date(planned.merged):
+        return planned.merged.path
+    _require_trained(planned, "--merge")
+    return _merged(planned, settings, hardware, force)
+
+
+@dataclass
+class _PlannedArtifacts:
+    """The artifacts that a fit-apm run's settings name: the dataset's
+    manifest, the merged cross-validation, each fold."""
+
+    dataset_path: Path | str
+    dataset: dict
+    merged: Any
+    folds: list
+
+
+def _plan_artifacts(dataset_path: Path | str, settings: FitSettings,
+                    root: Path | str) -> _PlannedArtifacts:
+    from mocas_tools.artifacts import plan, verify
 
     if _helper_rank():
         from mocas_tools.progress import set_quiet
@@ -65,31 +151,50 @@ def _fit_apm(dataset_path, settings, hardware, root, folds, merge, final, force)
     merged = plan(parent, name, STAGE, STAGE_VERSION, params, inputs)
     fold_artifacts = [plan(parent / "folds", f"{name}-fold{k}", FOLD_STAGE, STAGE_VERSION,
                            {**params, "fold": k}, inputs) for k in range(settings.folds)]
+    return _PlannedArtifacts(dataset_path, dataset, merged, fold_artifacts)
 
-    if sum(bool(option) for option in (merge, final, folds)) > 1:
-        raise InputError("--fold, --final-only and --merge are separate steps; give one of them")
-    if final and not settings.final_model:
-        raise InputError("--final-only with --no-final-model: nothing to train")
-    wanted = sorted(set(folds)) if folds else list(range(settings.folds))
+
+def _wanted_folds(folds: list[int], settings: FitSettings) -> list[int]:
+    from mocas_tools.errors import InputError
+
+    wanted = sorted(set(folds))
     bad = [k for k in wanted if not 0 <= k < settings.folds]
     if bad:
         raise InputError(f"--fold {bad[0]}: folds are 0..{settings.folds - 1}")
-    merging = not final and (merge or len(wanted) == settings.folds)
-    if merging and not force and merged.is_complete():
-        status(f"[dim]{STAGE}: up to date, reusing {merged.path}[/dim]")
-        return merged.path
+    return wanted
 
-    to_train = [] if (merge or final) else [k for k in wanted
-                                            if force or not fold_artifacts[k].is_complete()]
-    if merge or final:
-        missing = [k for k, artifact in enumerate(fold_artifacts) if not artifact.is_complete()]
-        if missing:
-            step = "--merge" if merge else "--final-only"
-            raise InputError(f"{step}: folds {', '.join(map(str, missing))} are not trained with "
-                             f"these options; run `awac fit-apm {dataset_path} --fold "
-                             f"{' '.join(map(str, missing))}` with the same options first")
+
+def _up_to_date(merged) -> bool:
+    from mocas_tools.progress import status
+
+    if merged.is_complete():
+        status(f"[dim]{STAGE}: up to date, reusing {merged.path}[/dim]")
+        return True
+    return False
+
+
+def _require_trained(planned: _PlannedArtifacts, step: str) -> None:
+    from mocas_tools.errors import InputError
+
+    missing = [k for k, artifact in enumerate(planned.folds) if not artifact.is_complete()]
+    if missing:
+        raise InputError(f"{step}: folds {', '.join(map(str, missing))} are not trained with "
+                         f"these options; run `awac fit-apm {planned.dataset_path} --fold "
+                         f"{' '.join(map(str, missing))}` with the same options first")
+
+
+def _train_folds(planned: _PlannedArtifacts, wanted, settings, hardware, force):
+    """Train the wanted folds that are not trained yet (all of them with
+    ``force``): (the windows, when this process read them, or None; a helper
+    rank's folds' best epochs, which rank 0 writes)."""
+    from husformer.folds import make_folds
+    from mocas_tools.progress import status
+    from mocas_tools.windows import dataset_labels, read_windows
+
+    dataset, fold_artifacts = planned.dataset, planned.folds
+    to_train = [k for k in wanted if force or not fold_artifacts[k].is_complete()]
     for k in wanted:
-        if k not in to_train and not (merge or final):
+        if k not in to_train:
             status(f"[dim]{FOLD_STAGE}: fold {k} up to date, reusing "
                    f"{fold_artifacts[k].path}[/dim]")
     windows = None
@@ -117,19 +222,25 @@ def _fit_apm(dataset_path, settings, hardware, root, folds, merge, final, force)
                                     hardware, force)
             if best_epoch is not None:
                 helper_best_epochs[k] = best_epoch
+    return windows, helper_best_epochs
 
-    train_final = (merging or final) and settings.final_model
+
+def _merged(planned: _PlannedArtifacts, settings, hardware, force, windows=None,
+            helper_best_epochs: dict[int, int] | None = None) -> Path | None:
+    """The final model (unless ``settings.final_model`` is false) and the
+    merged artifact, from the trained folds (None in a helper rank, which
+    takes part in the final model's training and writes nothing)."""
+    from mocas_tools.artifacts import build, verify
+    from mocas_tools.windows import read_windows
+
+    dataset, fold_artifacts, merged = planned.dataset, planned.folds, planned.merged
     if _helper_rank():
-        if train_final:
+        if settings.final_model:
             _build_final(dataset, fold_artifacts, settings, hardware, force, windows,
-                         helper_best_epochs)
+                         helper_best_epochs or {})
         return None  # rank 0 prints the artifact path
-    if not merging and not final:
-        return fold_artifacts[wanted[-1]].path
     final_artifact = (_build_final(dataset, fold_artifacts, settings, hardware, force, windows)
-                      if train_final else None)
-    if final:
-        return final_artifact.path
+                      if settings.final_model else None)
 
     def fill_merged(writer) -> None:
         from husformer.cv import merge_folds

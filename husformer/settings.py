@@ -26,7 +26,7 @@ NORMALISATIONS = ("dataset", "participant")  # husformer.calibration's
 DATA_FIELDS = ("modalities", "n_classes", "labels")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class FitSettings:
     """Everything that decides a fit-apm run's result (the artifact's params)."""
 
@@ -34,7 +34,7 @@ class FitSettings:
     folds: int = setting(5, "number of folds", minimum=2)
     split: str = setting("participant", "group folds by participant, or split windows "
                          "(the published protocol, which leaks participants)", choices=SPLITS)
-    seed: int = setting(0, "random seed", cli=False)  # the common --seed
+    seed: int = setting(0, "random seed")
     max_epochs: int = setting(6, "epochs at most per fold", minimum=1)
     patience: int = setting(2, "stop a fold after this many epochs without a better "
                             "validation score", minimum=0)
@@ -111,7 +111,7 @@ class FitSettings:
         return cls(**params)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Hardware:
     """Where a fold trains. Not part of the fingerprint: folds trained on a
     cluster's GPUs merge with a merge run on a login node's CPU."""

@@ -357,6 +357,7 @@ def test_evaluation_document(team):
 
 def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
     from allocator import train as train_module
+    from awac import stages
     from awac.cli import main
 
     # The CLI's defaults train for minutes; shrink the network and rollout for the smoke test.
@@ -382,6 +383,9 @@ def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
     for name, values in trained["methods"].items():
         assert re.search(rf"^  {name} +{values['ratio_to_oracle']:.4f}", summary, re.MULTILINE), name
     assert "p vs random" in summary and "40 random states, n = 2, W = 6" in summary
+    # The Python stage with the same options is the same artifact (team-size defaults included).
+    assert stages.train_allocator(hpm=HPM_FIXTURE, timesteps=256, n_envs=2, eval_states=40,
+                                  root=tmp_path) == allocator_path
 
     code = main(["evaluate", "--allocator", str(allocator_path), "--root", str(tmp_path), "--states", "50"])
     assert code == 0
@@ -396,6 +400,9 @@ def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
                  "--states", "50"]) == 0
     reused = capsys.readouterr().err
     assert "up to date, reusing" in reused and reused.endswith(captured.err)
+    assert stages.evaluate(allocator=allocator_path, states=50, root=tmp_path) == report
+    assert stages.evaluate(allocator=str(allocator_path), states=50, seed=1,
+                           root=tmp_path) != report
     assert main(["evaluate", "--allocator", str(allocator_path), "--root", str(tmp_path),
                  "--states", "50", "--quiet"]) == 0
     assert capsys.readouterr().err == ""
@@ -412,6 +419,13 @@ def test_commands_refuse_bad_input_in_one_line(tmp_path, capsys):
     assert code == 2 and "cameras=40" in capsys.readouterr().err
     code = main(["evaluate", "--allocator", str(tmp_path), "--root", str(tmp_path), "--quiet"])
     assert code == 2 and "policy.json" in capsys.readouterr().err
+    # State counts are checked by setting name, and named as the option was typed.
+    for argv, message in ((["evaluate", "--allocator", str(tmp_path), "--states", "1"],
+                           "--states 1: need 2 to 1,000,000 states"),
+                          (["train-allocator", "--hpm", str(HPM_FIXTURE), "--eval-states", "0"],
+                           "--eval-states 0: need 2 to 1,000,000 states")):
+        assert main([*argv, "--root", str(tmp_path), "--quiet"]) == 2
+        assert message in capsys.readouterr().err, argv
     assert not (tmp_path / "checkpoints").exists() and not (tmp_path / "reports").exists()
 
 

@@ -273,7 +273,7 @@ def test_summary_lines_show_every_ratio_and_p_against_random(team):
 # --- train-allocator's configuration ---------------------------------------------------------
 
 def test_defaults_depend_on_the_team_size_and_bad_combinations_are_refused():
-    from allocator.train import TrainConfig
+    from allocator.train import TrainConfig, TrainSettings
 
     small, large = TrainConfig.for_team(), TrainConfig.for_team(8, 40, 1, 10)
     assert (small.operators, large.operators) == (2, 8)
@@ -281,6 +281,11 @@ def test_defaults_depend_on_the_team_size_and_bad_combinations_are_refused():
     assert TrainConfig() == small  # the class defaults are the smallest team's
     assert TrainConfig.for_team(8, 40, 1, 10, timesteps=7).timesteps == 7
     assert TrainConfig.for_team(codec="index").actor == "mlp"
+    # The stage's settings leave the actor and the steps to the codec and the team size.
+    chosen = TrainSettings(operators=8, cameras=40, max_cameras=10, codec="index")
+    assert (chosen.actor, chosen.timesteps) == (None, None)
+    config = TrainConfig.from_settings(chosen)
+    assert (config.actor, config.timesteps, config.operators) == ("mlp", 200_000, 8)
     assert (TrainConfig.for_team(algorithm="a2c").n_steps, TrainConfig.for_team().n_steps) == (16, 256)
     with pytest.raises(InputError, match="needs codec=scores"):
         TrainConfig(codec="index", actor="per-operator")

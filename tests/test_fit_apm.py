@@ -568,6 +568,33 @@ def test_a_registered_toy_architecture_trains_through_fit_apm_and_loads(dataset,
         architectures.unregister("toymean")
 
 
+@pytest.mark.slow
+def test_the_python_stage_writes_what_the_command_wrote(full_run, dataset):
+    """awac.stages.fit_apm with the command's options by name finds the
+    command's artifacts (the same fingerprints), step by step."""
+    from awac import stages
+
+    root = full_run.parents[2]
+    run = dict(dataset=dataset, folds=3, max_epochs=2, batch_size=16, jobs=1,
+               model_options={"width": 10, "layers": 1}, root=root)
+    assert stages.fit_apm(**run) == full_run
+    fold = stages.fit_apm(**run, fold=(2,))
+    assert fold.parent == root / "checkpoints" / "apm" / "folds" and fold.name.startswith(
+        "apm-husformer-fold2-")
+    final = stages.fit_apm(**run, final_only=True)
+    assert artifacts.verify(full_run)["info"]["final_artifact"] == artifacts.verify(final)[
+        "fingerprint"]
+    assert stages.fit_apm(**run, merge=True) == full_run
+
+
+def test_the_steps_are_one_at_a_time(dataset, tmp_path, capsys):
+    for steps in (("--fold", "0", "--merge"), ("--final-only", "--merge"),
+                  ("--fold", "1", "--final-only")):
+        code, out = fit_apm(tmp_path, dataset, *steps, capsys=capsys)
+        assert code == 2 and "separate steps; give one of them" in out.err, steps
+    assert not (tmp_path / "checkpoints").exists()
+
+
 def test_bad_input_is_one_line_and_leaves_no_artifact(dataset, tmp_path, capsys):
     from awac.cli import main
 
