@@ -386,6 +386,7 @@ def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
     # The Python stage with the same options is the same artifact (team-size defaults included).
     assert stages.train_allocator(hpm=HPM_FIXTURE, timesteps=256, n_envs=2, eval_states=40,
                                   root=tmp_path) == allocator_path
+    assert "train-allocator: up to date, reusing" in capsys.readouterr().err
 
     code = main(["evaluate", "--allocator", str(allocator_path), "--root", str(tmp_path), "--states", "50"])
     assert code == 0
@@ -403,6 +404,7 @@ def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
     assert stages.evaluate(allocator=allocator_path, states=50, root=tmp_path) == report
     assert stages.evaluate(allocator=str(allocator_path), states=50, seed=1,
                            root=tmp_path) != report
+    capsys.readouterr()
     assert main(["evaluate", "--allocator", str(allocator_path), "--root", str(tmp_path),
                  "--states", "50", "--quiet"]) == 0
     assert capsys.readouterr().err == ""
