@@ -234,22 +234,25 @@ def option_errors(settings_class: type | Iterable[type], prefix: str = "") -> It
 def add_stage(subparsers, common: argparse.ArgumentParser, stage, *,
               choices: Mapping[str, Iterable[Any]] | None = None,
               extra_values: Callable[[argparse.Namespace], Mapping[str, Any]] | None = None,
-              ) -> argparse.ArgumentParser:
+              titles: Mapping[type, str] | None = None) -> argparse.ArgumentParser:
     """The command of a `mocas_tools.stage.Stage`: one argument or option per
     field of its parts (`add_settings_options`; `Output` and `Seed` among
     the common options), and a run that calls the stage with the options
     given, so that the command writes what ``awac.stages.<name>`` would.
     ``extra_values(args)`` adds values from options the command adds itself
-    (an architecture's own settings, say)."""
+    (an architecture's own settings, say); ``titles`` puts a part's options
+    under a heading of their own in --help."""
     from mocas_tools.stage import Output, Seed
 
     parser = subparsers.add_parser(stage.name, parents=[common], help=stage.help,
                                    description=stage.description or stage.help,
                                    formatter_class=HelpFormatter)
     common_group = next(group for group in parser._action_groups if group.title == COMMON_GROUP)
+    titles = dict(titles or {})
     for part in stage.parts:
-        add_settings_options(common_group if part in (Output, Seed) else parser, part,
-                             choices=choices)
+        group = (common_group if part in (Output, Seed)
+                 else parser.add_argument_group(titles[part]) if part in titles else parser)
+        add_settings_options(group, part, choices=choices)
 
     def run(args: argparse.Namespace):
         values: dict[str, Any] = {}

@@ -14,11 +14,14 @@ from awac.cli import add_settings_options, add_stage, option_errors, settings_va
 
 def register(subparsers, common: argparse.ArgumentParser) -> None:
     from husformer import architectures
-    from husformer.settings import DATA_FIELDS
-    from husformer.stage import STAGE
+    from husformer.settings import DATA_FIELDS, FitSettings, Hardware
+    from husformer.stage import STAGE, FitApmSteps
 
     parser = add_stage(subparsers, common, STAGE, choices={"model": architectures.names()},
-                       extra_values=model_options)
+                       extra_values=model_options,
+                       titles={FitApmSteps: "the dataset, and the steps (for folds as separate "
+                                            "jobs)",
+                               FitSettings: "the run", Hardware: "Lightning (training hardware)"})
     for name in architectures.names():
         entry = architectures.get(name)
         group = parser.add_argument_group(f"--model {name}", entry.description)
