@@ -7,5 +7,6 @@
 - :mod:`awac.reproduce.compare` - ours beside the paper's, every mismatch explained.
 - :mod:`awac.reproduce.figures` - the figures, from plain data.
 - :mod:`awac.reproduce.report` - numbers.json and report.md.
-- :mod:`awac.reproduce.build` - all of it into one folder (``awac reproduce``).
+- :mod:`awac.reproduce.build` - all of it into one folder.
+- :mod:`awac.reproduce.stage` - the reproduce stage (``awac reproduce``, ``awac.stages.reproduce``).
 """
