@@ -82,14 +82,14 @@ def _run_stage(run: DemoRun, label: str, argv: list[str], common: list[str]) -> 
     return path
 
 
-def run_pipeline(preset: str, root: Path, seed: int, force: bool, quiet: bool,
-                 debug: bool) -> DemoRun:
+def run_pipeline(preset: str, root: Path, seed: int, force: bool) -> DemoRun:
     """simulate -> prepare -> fit-apm (Husformer, both splits; LF-LSTM, participant
     split) -> fit-hpm -> train-allocator -> evaluate -> reproduce. Returns where
-    every artifact is and how long it took."""
+    every artifact is and how long it took. (--quiet is the process's, set once
+    by the command line; each stage's errors reach the demo's own handling.)"""
     options = PRESET_OPTIONS[preset]
     # prepare and reproduce draw no random numbers, and take no --seed.
-    unseeded = ["--root", str(root)] + ["--force"] * force + ["--quiet"] * quiet + ["--debug"] * debug
+    unseeded = ["--root", str(root)] + ["--force"] * force
     common = [*unseeded, "--seed", str(seed)]
     run = DemoRun(preset, root)
     cohort = _run_stage(run, "simulate", ["simulate", *options["simulate"]], common)
