@@ -199,7 +199,7 @@ def check_settings(instance: Any, owner: str = "", names: Iterable[str] | None =
         if info is None or (wanted is not None and field.name not in wanted):
             continue
         value = _converted(getattr(instance, field.name), types[field.name])
-        setattr(instance, field.name, value)
+        object.__setattr__(instance, field.name, value)   # a frozen dataclass's too
         item = sequence_type(types[field.name])
         if item is not None and isinstance(value, (tuple, list)):
             for each in value:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from mocas_tools.errors import InputError
+from mocas_tools.settings import check_settings, setting
 from mocas_tools.synthetic.params import DEFAULT as DEFAULT_COHORT
 from mocas_tools.synthetic.params import CohortParams
 
@@ -67,9 +68,44 @@ def confusion_rows(confusion: Any, where: str = "confusion matrix") -> np.ndarra
     return matrix / totals
 
 
+# The robot speeds of the MOCAS sessions, mm/s.
+ROBOT_SPEEDS = (100, 200, 300)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StudySessions:
+    """What shapes the simulated people and sessions that `awac study` takes
+    as options (each one its --option, `awac.study.stage`)."""
+
+    false_isa: float | None = setting(None, "share of operators answering ISA falsely "
+                                      "(default: the cohort's)", nullable=True,
+                                      minimum=0, maximum=1)
+    sensor_failure: float = setting(0.05, "per operator and set: the APM sees only noise",
+                                    minimum=0, maximum=1)
+    approval: float = setting(0.8, "AS: chance to accept a change that leaves the load as it is",
+                              above=0, below=1)
+    approval_sensitivity: float = setting(3.0, "AS: logit gained per optimum width the change "
+                                          "brings the load closer")
+    consensus_sd: float = setting(0.75, "Task B: error (cameras) of an operator's self-assessed "
+                                  "capacity", minimum=0)
+    # Gives Task A the paper's spread (docs/study.md).
+    state_sd: float = setting(0.15, "sd (latent units) of an operator's change of load from one "
+                              "task to the next", minimum=0)
+    # Why the task order is randomised.
+    practice_per_task: float = setting(0.01, "hit-probability gain per task already done",
+                                       minimum=0, below=0.1, flag="practice",
+                                       metavar="PRACTICE")
+    robot_speed: int = setting(300, "robot speed, mm/s (the paper: about 300)",
+                               choices=ROBOT_SPEEDS)
+
+    def __post_init__(self) -> None:
+        check_settings(self, "study")
+
+
 @dataclass(frozen=True)
-class StudyParams:
-    """Everything that shapes the simulated study besides the allocator and HPM."""
+class StudyParams(StudySessions):
+    """Everything that shapes the simulated study besides the allocator and HPM:
+    the sessions' options (`StudySessions`) and the study's design."""
 
     cohort: CohortParams = DEFAULT_COHORT
     operators_per_team: int = 2
@@ -78,39 +114,23 @@ class StudyParams:
     max_cameras: int = 5             # "one operator can monitor up to five cameras"
     sets_per_task: int = 3
     set_s: float = 100.0
-    robot_speed: int = 300           # "approximately 300 mm/s"
     window_s: float = 10.0           # APM windows per set = set_s / window_s
-    false_isa: float | None = None   # share of false ISA answerers; None: the cohort's
-    sensor_failure: float = 0.05     # per operator and set: the APM sees noise
-    approval: float = 0.8            # acceptance probability of a change that leaves the load as it is
-    approval_sensitivity: float = 3.0  # logit per optimum width the change moves the load closer
-    consensus_sd: float = 0.75       # cameras: error of an operator's self-assessed capacity (Task B)
-    practice_per_task: float = 0.01  # hit probability gain per task already done (why order is randomised)
-    state_sd: float = 0.15           # latent: an operator's shift of load from one task to the next (gives Task A the paper's spread, docs/study.md)
     objects_per_camera_per_min: float | None = None  # at 100 mm/s; None: calibrated to the paper's Task A
     paper_task_a_score: float = 372.25  # the paper's mean Task A mission score (Sec. V-A)
     confusion: tuple[tuple[float, ...], ...] = DEFAULT_CONFUSION
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         checks = [
             ("operators_per_team", self.operators_per_team >= 2, "needs at least 2 operators"),
             ("sets_per_task", self.sets_per_task >= 2, "must be >= 2 (the AWAC decides between sets)"),
             ("set_s", self.set_s > 0, "must be > 0"),
             ("window_s", 0 < self.window_s <= self.set_s, "must be in (0, set_s]"),
-            ("sensor_failure", 0.0 <= self.sensor_failure <= 1.0, "must be between 0 and 1"),
-            ("approval", 0.0 < self.approval < 1.0, "must be strictly between 0 and 1"),
-            ("approval_sensitivity", math.isfinite(self.approval_sensitivity), "must be finite"),
-            ("consensus_sd", self.consensus_sd >= 0, "must be >= 0"),
-            ("practice_per_task", 0.0 <= self.practice_per_task < 0.1, "must be in [0, 0.1)"),
-            ("state_sd", self.state_sd >= 0, "must be >= 0"),
             ("paper_task_a_score", self.paper_task_a_score > 0, "must be > 0"),
         ]
         if self.objects_per_camera_per_min is not None:
             checks.append(("objects_per_camera_per_min", self.objects_per_camera_per_min > 0, "must be > 0"))
-        if self.false_isa is not None:
-            checks.append(("false_isa", 0.0 <= self.false_isa <= 1.0, "must be between 0 and 1"))
-        for name in ("set_s", "window_s", "sensor_failure", "approval", "approval_sensitivity",
-                     "consensus_sd", "practice_per_task", "state_sd", "paper_task_a_score"):
+        for name in ("set_s", "window_s", "paper_task_a_score"):
             if not math.isfinite(getattr(self, name)):
                 raise InputError(f"study parameter {name}={getattr(self, name)!r}: must be a finite number")
         for name, ok, problem in checks:
