@@ -21,6 +21,9 @@ from typing import Any
 # Command name -> "module:attribute" of its mocas_tools.stage.Stage, in pipeline order.
 STAGES = {
     "fit-hpm": "hpm_fit.stage:STAGE",
+    "reproduce": "awac.reproduce.stage:STAGE",
+    "study": "awac.study.stage:STAGE",
+    "demo": "awac.demo.stage:STAGE",
 }
 
 # Commands that are tools around the artifacts (listing, checking, converting
