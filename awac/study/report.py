@@ -242,13 +242,10 @@ def power_answer(power: PowerResult) -> list[str]:
     return lines
 
 
-def write_study(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
-                power: PowerResult | None, sensitivity: pd.DataFrame | None,
-                description: Mapping[str, str], results=None) -> dict:
-    """Write every output file of `awac study` into `folder`; return manifest facts."""
-    folder = Path(folder)
-    figure_dir = folder / "figures"
-    figure_dir.mkdir(parents=True, exist_ok=True)
+def write_tables(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
+                 power: PowerResult | None, sensitivity: pd.DataFrame | None) -> None:
+    """The data files: the simulated tables, team scores, task orders, sets,
+    numbers.json, and the power and sensitivity results when run."""
     for name in TABLE_TASKS:
         result.table(name).to_csv(folder / f"{name}.csv", float_format="%.6f")
     result.raw.to_csv(folder / "team_scores.csv", float_format="%.1f")
@@ -261,7 +258,12 @@ def write_study(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
     if sensitivity is not None:
         sensitivity.to_csv(folder / "sensitivity.csv", float_format="%.6f")
 
-    results = results if results is not None else study_results(result)  # reproduce's Results
+
+def draw_figures(folder: Path, result: StudyResult, results, power: PowerResult | None
+                 ) -> list[tuple[str, str]]:
+    """Every figure into folder/figures; (its path in the folder, its caption) each."""
+    figure_dir = folder / "figures"
+    figure_dir.mkdir(parents=True, exist_ok=True)
     written: list[tuple[str, str]] = []
 
     def add(file_name: str, caption: str, draw) -> None:
@@ -284,8 +286,11 @@ def write_study(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
     if power is not None:
         add("power.png", "Power at alpha = .05 against the number of teams",
             lambda path: plot_power(power, path))
+    return written
 
-    found = paper_findings(result, entries, power)
+
+def _opening_lines(result: StudyResult, description: Mapping[str, str]) -> list[str]:
+    """The title, what was run and how team performance is computed."""
     lines = ["# The team study (Tasks A-H), simulated", ""]
     lines += [f"- **{key}**: {value}" for key, value in description.items()] + [""]
     lines += ["Each team of two simulated operators ran all eight tasks of Table I in its own random order, "
@@ -295,15 +300,25 @@ def write_study(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
               "value and `paper` the paper's. The model and every assumption: `docs/study.md`.", ""]
     if result.dropped_teams:
         lines += [f"Teams left out (mean score <= 0, cannot be normalised): {result.dropped_teams}", ""]
-    lines += ["## Closing note: the paper's findings in the simulation", "",
-              "| the paper found | simulated | reproduced |", "|---|---|---|"]
+    return lines
+
+
+def _findings_lines(found: Sequence[Finding], power: PowerResult | None) -> list[str]:
+    """The closing note: each of the paper's findings, reproduced or not, and the power answer."""
+    lines = ["## Closing note: the paper's findings in the simulation", "",
+             "| the paper found | simulated | reproduced |", "|---|---|---|"]
     lines += [f"| {f.claim} | {f.simulated} | {'yes' if f.reproduced else '**no**'} |" for f in found]
     reproduced = [f for f in found if f.reproduced]
     lines += ["", f"{len(reproduced)} of {len(found)} findings reproduced."]
     if power is not None:
         lines += ["", "**Power analysis** (the paper's open question: how many teams would give p < .05?):", ""]
         lines += [f"- {line}" for line in power_answer(power)]
-    lines += [""]
+    return lines + [""]
+
+
+def _table_lines(result: StudyResult, entries: Mapping[str, Entry]) -> list[str]:
+    """Tables S1 and S3 beside the paper's, and the rm-ANOVAs and post-hoc tests of S2 and S4."""
+    lines: list[str] = []
     for name, label in (("table_s1", "Table S1: Tasks A, D, F, H"), ("table_s3", "Table S3: Tasks B, C, E, G")):
         lines += [f"## {label} (normalised team performance)", ""]
         lines += _team_table(result.table(name), load_table(name)) + [""]
@@ -316,38 +331,75 @@ def write_study(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
                   f"(paper prints {_fmt(entries[anova_name + '.ng2'].paper)} as eta_p^2); "
                   f"Greenhouse-Geisser p {_fmt(_value(entries, anova_name + '.p_gg'))}.", ""]
         lines += ["Post-hoc paired t-tests:", ""] + _posthoc_table(entries, tasks) + [""]
-    lines += ["## Tasks A and B; 2nd sets", "",
-              f"- A vs B: F({_value(entries, 'a_vs_b.df_effect')}, {_value(entries, 'a_vs_b.df_error')}) = "
-              f"{_fmt(_value(entries, 'a_vs_b.F'))}, p = {_fmt(_value(entries, 'a_vs_b.p'))} "
-              f"(paper: F = 1.5959, p = .2258).",
-              f"- 2nd set of A, D, F, H: F = {_fmt(_value(entries, 'set2.F'))}, "
-              f"p = {_fmt(_value(entries, 'set2.p'))} (paper: F(3, 45) = 2.5976, p = .0639).", "",
-              "Mean normalised team performance per set:", ""]
+    return lines
+
+
+def _sets_lines(result: StudyResult, entries: Mapping[str, Entry]) -> list[str]:
+    """Task A against B, the 2nd sets' ANOVA and the mean performance per set."""
+    lines = ["## Tasks A and B; 2nd sets", "",
+             f"- A vs B: F({_value(entries, 'a_vs_b.df_effect')}, {_value(entries, 'a_vs_b.df_error')}) = "
+             f"{_fmt(_value(entries, 'a_vs_b.F'))}, p = {_fmt(_value(entries, 'a_vs_b.p'))} "
+             f"(paper: F = 1.5959, p = .2258).",
+             f"- 2nd set of A, D, F, H: F = {_fmt(_value(entries, 'set2.F'))}, "
+             f"p = {_fmt(_value(entries, 'set2.p'))} (paper: F(3, 45) = 2.5976, p = .0639).", "",
+             "Mean normalised team performance per set:", ""]
     set_means = result.set_means()
     lines += ["| task | sessions | " + " | ".join(f"set {s}" for s in set_means.columns) + " |",
               "|---|---|" + "---|" * len(set_means.columns)]
     lines += [f"| {task} | {TASKS[task].sessions} | " + " | ".join(_fmt(v) for v in row) + " |"
               for task, row in set_means.iterrows()]
-    lines += [""]
+    return lines + [""]
+
+
+def _sensitivity_lines(sensitivity: pd.DataFrame) -> list[str]:
+    """The task means of each large-sample variant."""
+    lines = ["## Sensitivity: expected task means under other assumptions", "",
+             "Each row is one large simulation (the number of teams in its `teams` column), so its "
+             "means are close to the model's expectations rather than one study's draw.", "",
+             "| variant | teams | " + " | ".join(f"Task {t}" for t in TASKS) + " |",
+             "|---|---|" + "---|" * len(TASKS)]
+    for variant, row in sensitivity.iterrows():
+        lines.append(f"| {variant} | {int(row['teams'])} | "
+                     + " | ".join(_fmt(row[t]) for t in TASKS) + " |")
+    return lines + [""]
+
+
+def render_report(result: StudyResult, entries: Mapping[str, Entry], power: PowerResult | None,
+                  sensitivity: pd.DataFrame | None, description: Mapping[str, str],
+                  found: Sequence[Finding], written: Sequence[tuple[str, str]]) -> str:
+    """report.md: what was run, the findings, the tables and statistics, the figures."""
+    lines = _opening_lines(result, description) + _findings_lines(found, power)
+    lines += _table_lines(result, entries) + _sets_lines(result, entries)
     if sensitivity is not None:
-        lines += ["## Sensitivity: expected task means under other assumptions", "",
-                  "Each row is one large simulation (the number of teams in its `teams` column), so its "
-                  "means are close to the model's expectations rather than one study's draw.", "",
-                  "| variant | teams | " + " | ".join(f"Task {t}" for t in TASKS) + " |",
-                  "|---|---|" + "---|" * len(TASKS)]
-        for variant, row in sensitivity.iterrows():
-            lines.append(f"| {variant} | {int(row['teams'])} | "
-                         + " | ".join(_fmt(row[t]) for t in TASKS) + " |")
-        lines += [""]
+        lines += _sensitivity_lines(sensitivity)
     if power is not None:
         lines += ["## Power analysis", "",
                   f"Share of {power.replicates} simulated studies per team count with p < .05:", ""]
         lines += _power_lines(power) + [""]
     lines += ["## Figures", ""]
     lines += [f"![{caption}]({file_name})\n\n*{caption}*\n" for file_name, caption in written]
-    (folder / REPORT_FILE).write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def study_facts(result: StudyResult, found: Sequence[Finding], written: Sequence[tuple[str, str]],
+                power: PowerResult | None) -> dict:
+    """What the manifest's info records: the findings, the figures, the teams needed."""
     return {"findings_reproduced": [f.claim for f in found if f.reproduced],
             "findings_not_reproduced": [f.claim for f in found if not f.reproduced],
             "figures": [file_name for file_name, _ in written],
             "teams_needed_at_05": None if power is None else power.teams_needed,
             "dropped_teams": result.dropped_teams}
+
+
+def write_study(folder: Path, result: StudyResult, entries: Mapping[str, Entry],
+                power: PowerResult | None, sensitivity: pd.DataFrame | None,
+                description: Mapping[str, str], results=None) -> dict:
+    """Write every output file of `awac study` into `folder`; return manifest facts."""
+    folder = Path(folder)
+    write_tables(folder, result, entries, power, sensitivity)
+    results = results if results is not None else study_results(result)  # reproduce's Results
+    written = draw_figures(folder, result, results, power)
+    found = paper_findings(result, entries, power)
+    (folder / REPORT_FILE).write_text(render_report(result, entries, power, sensitivity,
+                                                    description, found, written))
+    return study_facts(result, found, written, power)
