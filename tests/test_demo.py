@@ -63,3 +63,12 @@ def test_tiny_demo_end_to_end_then_reused(tmp_path, capsys):
     stage_lines = [line for line in lines if line.split("  ")[0].strip() in STAGES]
     assert len(stage_lines) == len(STAGES)
     assert all("(reused)" in line for line in stage_lines)
+
+
+def test_an_unknown_preset_is_refused_by_name_before_any_stage_runs(tmp_path):
+    from awac import stages
+    from mocas_tools.settings import SettingError
+
+    with pytest.raises(SettingError) as error:
+        stages.demo(preset="huge", root=tmp_path)
+    assert error.value.name == "preset" and not list(tmp_path.iterdir())

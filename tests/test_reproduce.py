@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 from scipy import stats as scipy_stats
 
+from awac import stages
 from awac.cli import main
 from awac.reproduce import compare, paper_data, paper_numbers, stats
 from awac.reproduce.paper_numbers import PaperNumber
@@ -311,9 +312,10 @@ def test_cli_writes_the_artifact_and_prints_its_path(tmp_path, capsys):
     report = (folder / "report.md").read_text()
     assert "| `table_s2.F` | 2.214 |" in report and "![" in report
 
-    # Unchanged inputs: reused, the same path printed.
+    # Unchanged inputs: reused, the same path printed; the Python stage finds the same artifact.
     code, out_again, _ = run_cli(capsys, "--root", tmp_path)
     assert code == 0 and out_again[-1] == str(folder)
+    assert stages.reproduce(root=tmp_path) == folder
 
     # With an HPM and transitions: two more figures, and the same numbers (determinism).
     hpm_path, transitions_path = tmp_path / "hpm.json", tmp_path / "transitions.csv"

@@ -313,6 +313,38 @@ def test_bad_input_is_one_line_and_leaves_no_artifact(tmp_path, capsys, argv, me
     assert not out.exists() and not list(tmp_path.glob("study*"))
 
 
+@pytest.mark.parametrize("values, name", [
+    ({"teams": 3}, "teams"),
+    ({"approval": 1.5}, "approval"),
+    ({"practice_per_task": 0.2}, "practice_per_task"),
+    ({"power_teams": [4, 8]}, "power_teams"),
+    ({"planner": "no-such-method"}, "planner"),
+    ({"alpha": -1}, "alpha"),
+])
+def test_the_python_stage_names_a_bad_setting_by_field_and_writes_nothing(tmp_path, values, name):
+    from awac import stages
+    from mocas_tools.settings import SettingError
+
+    with pytest.raises(SettingError) as error:
+        stages.study(**values, root=tmp_path)
+    assert error.value.name == name
+    assert not (tmp_path / "reports").exists()
+
+
+def test_the_python_stage_writes_the_artifact_the_command_writes(tmp_path, capsys):
+    from awac import stages
+
+    argv = ["study", "--teams", "8", "--no-power", "--no-sensitivity", "--seed", "2", "--quiet",
+            "--practice", "0.02", "--root", str(tmp_path)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    folder = stages.study(teams=8, power=False, sensitivity=False, seed=2, practice_per_task=0.02,
+                          root=tmp_path)
+    assert str(folder) == printed and len(list((tmp_path / "reports").glob("study-*"))) == 1
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["params"]["study"]["practice_per_task"] == 0.02
+
+
 def test_refuses_to_replace_a_folder_that_is_not_a_study(tmp_path, capsys):
     out = tmp_path / "precious"
     out.mkdir()
