@@ -9,4 +9,7 @@ Public API:
 - `awac.study.run`: `simulate_study`, `study_results`, `study_entries`
 - `awac.study.power`: `power_analysis`
 - `awac.study.report`: `write_study`, `paper_findings`
+- `awac.study.inputs`: `load_confusion`, `require_policy_hpm`
+- `awac.study.stage`: the study stage (`StudySettings`, `StudyPower`, `build_study`;
+  `awac study` and `awac.stages.study`)
 """
