@@ -24,6 +24,9 @@ STAGES = {
     "fit-hpm": "hpm_fit.stage:STAGE",
     "train-allocator": "allocator.stage:TRAIN_ALLOCATOR",
     "evaluate": "allocator.stage:EVALUATE",
+    "reproduce": "awac.reproduce.stage:STAGE",
+    "study": "awac.study.stage:STAGE",
+    "demo": "awac.demo.stage:STAGE",
 }
 
 # Commands that are tools around the artifacts (listing, checking, converting
