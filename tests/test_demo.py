@@ -12,7 +12,7 @@ SUMMARY_KEYS = (
     "apm.participant.macro_f1_mean", "apm.participant.macro_f1_sd", "apm.window.macro_f1_mean",
     "apm.baselines.logreg.macro_f1_mean", "apm.baselines.majority.macro_f1_mean",
     "hpm.subjective.mu", "hpm.subjective.mu_ci", "truth.subjective.mu",
-    "allocator.ppo_ratio_to_oracle", "allocator.p_ppo_vs_random", "timings_s",
+    "allocator.ppo_ratio_to_oracle", "allocator.p_ppo_vs_random", "artifacts",
     "apm.lflstm.participant.macro_f1_mean", "apm.lflstm.participant.accuracy_sd",
 )
 STAGES = ("simulate", "prepare", "fit-apm (participant)", "fit-apm (window)",
@@ -29,7 +29,14 @@ def test_tiny_demo_end_to_end_then_reused(tmp_path, capsys):
     summary = json.loads((folder / "summary.json").read_text())
     for key in SUMMARY_KEYS:
         assert key in summary, key
-    assert set(summary["timings_s"]) == {*STAGES, "total"}
+    assert set(summary["artifacts"]) == set(STAGES)
+    assert all((tmp_path / path).is_dir() for path in summary["artifacts"].values())
+    # The page holds nothing of this run but its results: no root, no seconds
+    # (those are the run record's), so two clean runs write the same bytes.
+    from mocas_tools.artifacts import run_record
+    assert set(run_record(folder)["info"]["timings_s"]) == {*STAGES, "total"}
+    for name in ("summary.json", "report.md", "manifest.json"):
+        assert str(tmp_path) not in (folder / name).read_text(), name
     # Both APMs and the baselines were scored on the same participant folds.
     assert summary["apm.model"] == "husformer" and summary["apm.lflstm.same_folds"] is True
     # Majority-class macro-F1 on 3 classes is at most 1/3 by construction.

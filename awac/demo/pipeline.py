@@ -63,6 +63,13 @@ class DemoRun:
     def path(self, label: str) -> Path:
         return self.stages[label].path
 
+    def relative(self, path: Path) -> str:
+        """``path`` relative to the root (posix), or as it is when outside it."""
+        try:
+            return Path(path).resolve().relative_to(Path(self.root).resolve()).as_posix()
+        except ValueError:
+            return str(path)
+
 
 def _run_stage(run: DemoRun, label: str, argv: list[str], common: list[str]) -> Path:
     """Parse one stage's command line and run it, timing it."""

@@ -13,6 +13,10 @@ from husformer.cv import model_metrics, model_name
 
 from awac.demo.pipeline import LFLSTM_STAGE, DemoRun
 
+# How the page names the --root it was run with: the page is the same bytes
+# wherever the root is.
+RUN_ROOT = "ROOT"
+
 
 def _read_json(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
@@ -67,10 +71,18 @@ def summarise(run: DemoRun) -> dict[str, Any]:
     summary["allocator.ppo_ratio_to_oracle"] = evaluation["ppo_ratio_to_oracle"]
     summary["allocator.p_ppo_vs_random"] = p_against(evaluation, "ppo")
     summary["allocator.states"] = evaluation["states"]
-    summary["timings_s"] = {label: round(stage.seconds, 2) for label, stage in run.stages.items()}
-    summary["timings_s"]["total"] = round(sum(s.seconds for s in run.stages.values()), 2)
-    summary["artifacts"] = {label: str(stage.path) for label, stage in run.stages.items()}
+    # Where each artifact is, relative to the root: the same on every run,
+    # wherever the root is. The seconds are the run record's (run_facts).
+    summary["artifacts"] = {label: run.relative(stage.path) for label, stage in run.stages.items()}
     return summary
+
+
+def run_facts(run: DemoRun) -> dict[str, Any]:
+    """What only this run knows (each stage's seconds, which it reused): the
+    demo artifact's run record, not its files."""
+    seconds = {label: round(stage.seconds, 2) for label, stage in run.stages.items()}
+    return {"timings_s": {**seconds, "total": round(sum(seconds.values()), 2)},
+            "reused": [label for label, stage in run.stages.items() if stage.reused]}
 
 
 def apm_scale(oof_path: Path, truth: dict[str, Any]) -> tuple[float, float]:
@@ -177,12 +189,13 @@ def render_markdown(run: DemoRun, summary: dict[str, Any],
         "",
         "## What was run",
         "",
-        "| stage | seconds | artifact |",
-        "| --- | ---: | --- |",
+        f"Artifacts under the root (`{RUN_ROOT}`); each stage's seconds are printed as it runs.",
+        "",
+        "| stage | artifact |",
+        "| --- | --- |",
     ]
     for label, stage in run.stages.items():
-        reused = " (reused)" if stage.reused else ""
-        lines.append(f"| {label} | {stage.seconds:.1f}{reused} | `{stage.path}` |")
+        lines.append(f"| {label} | `{RUN_ROOT}/{run.relative(stage.path)}` |")
     lines += ["", *_apm_section(run, s), ""]
     lines += [
         "## Human performance model (fit-hpm) against the cohort's truth",
@@ -224,7 +237,8 @@ def render_markdown(run: DemoRun, summary: dict[str, Any],
     p_text = "< 1e-300 (below what a double holds)" if p_value == 0 else f"= {p_value:.3g}"
     lines += ["", f"PPO against random: Bonferroni-corrected paired t-test p {p_text}.", "",
               "The paper's own tables, reproduced from its data, with every mismatch explained: "
-              f"`{run.path('reproduce') / 'report.md'}`.", "", "## Figures of this run", ""]
+              f"`{RUN_ROOT}/{run.relative(run.path('reproduce') / 'report.md')}`.", "",
+              "## Figures of this run", ""]
     for caption, name, data in figure_names:
         if data == "run":
             lines += [f"### {caption}", "", f"![{caption}]({name})", ""]

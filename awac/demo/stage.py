@@ -37,19 +37,20 @@ class DemoSettings:
 def build_demo(settings: DemoSettings, seed: Seed, output: Output) -> Path:
     """Run (or reuse) every stage and write the demo's report; its folder."""
     from awac.demo.pipeline import run_pipeline
-    from awac.demo.report import write_report
+    from awac.demo.report import run_facts, write_report
     from mocas_tools import artifacts
 
     root = Path(output.root)
     demo_run = run_pipeline(settings.preset, root, seed.seed, output.force)
     folder = root / "reports" / "demo"
     inputs = {label: stage.path.name for label, stage in demo_run.stages.items()}
-    # The page is cheap and carries this run's timings, so it is always rewritten.
+    # The page is cheap and its run record carries this run's timings, so it is always rewritten.
     report = artifacts.Artifact(folder, NAME, STAGE_VERSION,
                                 {"preset": settings.preset, "seed": seed.seed}, inputs)
     with report.write() as writer:
         summary = write_report(demo_run, writer.folder)
-    print_summary_table(summary)
+        writer.run_info.update(run_facts(demo_run))
+    print_summary_table(summary, run_facts(demo_run)["timings_s"]["total"])
     return folder
 
 
@@ -68,13 +69,13 @@ SUMMARY_ROWS = (
 )
 
 
-def print_summary_table(summary: dict) -> None:
+def print_summary_table(summary: dict, total_seconds: float) -> None:
     """The closing table, on stdout before the report's path."""
     print()
     rows = [row for row in SUMMARY_ROWS if row[1] is None or row[1] in summary]
     width = max(len(label) for label, _, _ in rows)
     for label, key, extra in rows:
-        value = summary["timings_s"]["total"] if key is None else summary[key]
+        value = total_seconds if key is None else summary[key]
         # A p-value of exactly 0 is one below the smallest double, not zero.
         if key is not None and key.startswith("allocator.p_") and value == 0:
             text = "< 1e-300"
@@ -87,9 +88,12 @@ def print_summary_table(summary: dict) -> None:
 
 
 def summary_lines(path: Path) -> list[str]:
-    """The run's time and headline numbers, from summary.json."""
+    """The run's time (its run record's) and headline numbers (summary.json's)."""
+    from mocas_tools.artifacts import run_record
+
     summary = json.loads((path / "summary.json").read_text())
-    return [f"[bold]demo finished in {summary['timings_s']['total']:.0f} s[/bold]: "
+    total = run_record(path).get("info", {}).get("timings_s", {}).get("total", float("nan"))
+    return [f"[bold]demo finished in {total:.0f} s[/bold]: "
             f"APM macro-F1 {summary['apm.participant.macro_f1_mean']:.3f} (participant split), "
             f"PPO/oracle {summary['allocator.ppo_ratio_to_oracle']:.4f}"]
 

@@ -69,7 +69,8 @@ missing = [label for label in wanted if label not in artifacts]
 if missing:
     sys.exit(f"build_zoo.sh: the demo in {folder} ran no {', '.join(missing)} "
              "(made by an older awac: run without --no-demo)")
-print(*(artifacts[label] for label in wanted))
+# Paths relative to the demo's root (ROOT/reports/demo), or absolute.
+print(*(folder.parents[1] / artifacts[label] for label in wanted))
 PY
 )"
 read -r husformer lflstm allocator <<< "$paths"
