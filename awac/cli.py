@@ -180,6 +180,8 @@ def add_settings_options(parser, settings_class: type, prefix: str = "",
             parser.add_argument(dest, **options)
         else:
             options["dest"] = dest
+            if kind.many:   # repeatable: --x A --x B is --x A B
+                options["action"] = "extend"
             if required:
                 options["required"] = True
             parser.add_argument(option_name(field.name, prefix, info["flag"]), **options)

@@ -6,7 +6,7 @@ command's options (both come from the stage's settings dataclasses, see
     from awac import stages
 
     cohort = stages.simulate(preset="tiny", root="runs")
-    dataset = stages.prepare(cohort=cohort, root="runs")
+    dataset = stages.prepare(source=cohort, root="runs")
     hpm = stages.fit_hpm(dataset=dataset, alpha=0.0, beta=1.0, root="runs")
 
 A stage's module is imported when its function is first used, so that
@@ -20,6 +20,8 @@ from typing import Any
 
 # Command name -> "module:attribute" of its mocas_tools.stage.Stage, in pipeline order.
 STAGES = {
+    "simulate": "mocas_tools.synthetic.stage:STAGE",
+    "prepare": "mocas_tools.prepare_stage:STAGE",
     "fit-hpm": "hpm_fit.stage:STAGE",
 }
 

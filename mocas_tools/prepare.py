@@ -10,7 +10,6 @@ written with `mocas_tools.windows`. docs/prepare.md has the rules.
 from __future__ import annotations
 
 import hashlib
-import math
 import re
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -27,7 +26,8 @@ from mocas_tools.align import (NS, OK, REASONS, align_trials, filter_reach, samp
 from mocas_tools.decode import DecodeError, FieldError, value_columns
 from mocas_tools.errors import InputError
 from mocas_tools.spec import CSV_COLUMNS, ModalitySpec, Spec, WindowedCsvSpec, read_options
-from mocas_tools.labels import LabelRule, label_rule
+from mocas_tools.labels import LABEL_RULES, QUANTILE_SCOPES, LabelRule, label_rule
+from mocas_tools.settings import check_settings, setting
 from mocas_tools.trial_times import describe_miss
 from mocas_tools.trials import (ANSWER_COLUMNS, INTEGER_CONDITIONS, SOURCE_SEPARATOR,
                                  TEXT_CONDITIONS, TRIALS_CSV, read_trials_table, recording_parts,
@@ -40,31 +40,76 @@ STAGE_VERSION = 1
 # Messages this far either side of a trial are read too, so the resampling
 # filter has real data at the trial's edges rather than padding.
 EDGE_MARGIN_S = 2.0
+# The fields of PrepareOptions that say how a trials table is read (inspect's too).
+TRIALS_TABLE_SETTINGS = ("label_rule", "labels", "label_from", "thresholds", "quantiles",
+                         "timezone")
 
 
-@dataclass(frozen=True)
+def _names(text: str) -> tuple[str, ...]:
+    """``"rest, stress"`` -> ``("rest", "stress")`` (the command line's --labels)."""
+    return tuple(part.strip() for part in text.split(","))
+
+
+def _numbers(text: str) -> tuple[float, ...]:
+    """``"3,6"`` -> ``(3.0, 6.0)`` (the command line's --thresholds)."""
+    import argparse
+
+    try:
+        return tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated numbers, e.g. 3,6") from None
+
+
+@dataclass(kw_only=True)
 class PrepareOptions:
-    window_s: float = 1.0
-    hop_s: float = 1.0
-    rate_hz: float = 100.0
-    label_rule: str = "workload"
-    gap_tolerance_s: float = 0.1
-    skip_bad: bool = False
-    # Read what precedes the damage in a damaged recording instead of refusing it.
-    recover: bool = False
-    # The zone of trials.csv's naive start/end times (mocas_tools.trial_times).
-    timezone: str | None = None
+    """What decides a prepared dataset's windows and labels (its params), each
+    field declared once: `awac prepare`'s options and `awac.stages.prepare`'s
+    parameters come from here, and a bad value is a SettingError by field name."""
+
+    window_s: float = setting(1.0, "window length in seconds", above=0)
+    hop_s: float = setting(1.0, "seconds between window starts", above=0)
+    rate_hz: float = setting(100.0, "common target rate (Hz) for modalities the spec gives none",
+                             above=0, flag="rate", metavar="RATE")
+    # The trials table's options (TRIALS_TABLE_SETTINGS): inspect checks a table with them too.
+    # label, thresholds and quantiles are named by --labels, --label-from (a dataset's params).
+    label_rule: str = setting("workload", "window label: the trials table's workload, or ISA / "
+                              "raw NASA-TLX tertiles over all trials (label, thresholds and "
+                              "quantiles follow from --labels and --label-from)",
+                              choices=LABEL_RULES)
     # Classes other than low, medium, high (mocas_tools.labels): the label
     # column's, or those a numeric column is cut into.
-    labels: tuple[str, ...] = ()
-    label_from: str | None = None
-    thresholds: tuple[float, ...] = ()
-    quantiles: str | None = None
+    labels: tuple[str, ...] | None = setting(
+        None, "the classes, least workload first: of the trials table's label column, or with "
+        "--label-from those its values are cut into (default: low, medium, high)",
+        nullable=True, parse=_names, metavar="A,B,...")
+    label_from: str | None = setting(None, "label by a numeric trials column (a self-rating, "
+                                     "say) cut by --thresholds or --quantiles into the --labels "
+                                     "classes", nullable=True, metavar="COLUMN")
+    thresholds: tuple[float, ...] | None = setting(
+        None, "with --label-from: K-1 increasing cuts for K classes (a value equal to a cut goes "
+        "to the lower class)", nullable=True, parse=_numbers, metavar="T1,T2,...")
+    quantiles: str | None = setting(None, "with --label-from: cut at the column's own 1/K, 2/K, "
+                                    "... quantiles, over all trials or within each participant",
+                                    choices=QUANTILE_SCOPES, nullable=True)
+    # The zone of trials.csv's naive start/end times (mocas_tools.trial_times).
+    timezone: str | None = setting(None, "the zone (IANA name, e.g. Europe/Berlin) of trials.csv "
+                                   "start/end times written without a UTC offset; daylight "
+                                   "saving by the zone's rules", nullable=True, metavar="ZONE")
+    gap_tolerance_s: float = setting(0.1, "longest extra gap between messages bridged by "
+                                     "interpolation", minimum=0)
+    skip_bad: bool = setting(False, "list bad recordings in the manifest and prepare the rest")
+    # Read what precedes the damage in a damaged recording instead of refusing it.
+    recover: bool = setting(False, "read a truncated or damaged recording up to the damage "
+                            "(complete MCAP chunks, committed db3 rows) instead of refusing it; "
+                            "the manifest lists what was recovered and lost")
+
+    def __post_init__(self) -> None:
+        check_settings(self, STAGE)
 
     def labelling(self) -> LabelRule:
         """The label rule these options ask for, checked."""
-        return label_rule(self.label_rule, self.labels, self.label_from, self.thresholds,
-                          self.quantiles)
+        return label_rule(self.label_rule, self.labels or (), self.label_from,
+                          self.thresholds or (), self.quantiles)
 
     def to_json(self) -> dict[str, Any]:
         rule = self.labelling()
@@ -618,14 +663,9 @@ def write_prepared(folder: Path, prepared: PreparedData, table: pd.DataFrame) ->
 
 
 def validate_options(options: PrepareOptions, spec: Spec) -> None:
+    """The checks of ``options`` that need the spec (each field's own bounds are
+    PrepareOptions'): every modality's rate and window, and the label rule."""
     options.labelling()
-    flags = {"window_s": "--window-s", "hop_s": "--hop-s", "rate_hz": "--rate"}
-    for name, flag in flags.items():
-        value = getattr(options, name)
-        if not (math.isfinite(value) and value > 0):
-            raise InputError(f"{flag} must be a positive number, got {value}")
-    if not (math.isfinite(options.gap_tolerance_s) and options.gap_tolerance_s >= 0):
-        raise InputError(f"--gap-tolerance-s must be >= 0, got {options.gap_tolerance_s}")
     for modality in spec.modalities:
         rate = modality.rate_hz(options.rate_hz)
         try:

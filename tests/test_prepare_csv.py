@@ -238,7 +238,7 @@ def test_trial_split_over_two_files(tmp_path):
 def test_participant_column_needs_a_windowed_spec(tmp_path, capsys):
     assert main(["prepare", str(tmp_path), "--participant-column", "x", "--root",
                  str(tmp_path / "r"), "--quiet"]) != 0
-    assert "--participant-column: only for a windowed CSV spec" in capsys.readouterr().err
+    assert "--participant-column x: only for a windowed CSV spec" in capsys.readouterr().err
 
 
 def test_bad_trial_value(tmp_path):

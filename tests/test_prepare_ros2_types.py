@@ -134,7 +134,7 @@ def test_humble_bag_without_definitions_prepares_imu_fields_by_path(humble_bag, 
     assert manifest["info"]["constant_channels"] == [
         {"recording": "humble", "modality": "imu", "channel": "imu_4",
          "value": float(np.float32(0.01))}]   # windows hold float32
-    from awac.commands.prepare import summarize
+    from mocas_tools.prepare_stage import summary_lines as summarize
 
     assert any("1 channel(s) constant" in line and "imu/imu_4 in humble" in line
                for line in summarize(out))

@@ -424,7 +424,7 @@ def test_cli_entry_point_prints_the_path_last(tmp_path):
 
 @pytest.mark.parametrize("arguments, needle", [
     (["--preset", "huge"], "preset 'huge'"),
-    (["--preset", "tiny", "--format", "bag"], "--format 'bag'"),
+    (["--preset", "tiny", "--format", "bag"], "--format bag"),
     (["--preset", "tiny", "--participants", "0"], "participants=0"),
     (["--preset", "tiny", "--false-isa-share", "1.5"], "false_isa_share=1.5"),
 ])

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from awac.cli import add_command
+from awac.cli import add_command, add_settings_options, settings_from_args
 
 DESCRIPTION = """\
 Report, per recording (a ROS2 bag file or folder, an E4 connect export, an
@@ -30,8 +30,6 @@ by, its `elements` index, type and first value. See docs/prepare.md."""
 
 
 def register(subparsers, common: argparse.ArgumentParser) -> None:
-    from awac.commands.prepare import add_trials_table_options
-
     parser = add_command(subparsers, common, "inspect",
                          "what recordings hold: topics, types, counts, rates, times", run,
                          DESCRIPTION, artifact=False, seed=False)
@@ -40,9 +38,6 @@ def register(subparsers, common: argparse.ArgumentParser) -> None:
                              "of recordings")
     parser.add_argument("--json", action="store_true",
                         help='print {"recordings": [...], "folders": [...]} as JSON')
-    parser.add_argument("--spec", default="mocas",
-                        help="the spec whose topics a recordings folder's rows are checked for "
-                             "(and whose CSV layout a CSV recording is read with)")
     parser.add_argument("--trials-template", type=Path, default=None, metavar="FILE",
                         help="write a trials.csv to fill in, one row per recording found")
     parser.add_argument("--fields", default=None, metavar="TOPIC",
@@ -60,13 +55,28 @@ def register(subparsers, common: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=Path, default=None, metavar="FILE",
                         help="check this trials table against the one recordings folder given "
                              "(its recording paths relative to the folder), not its trials.csv")
-    add_trials_table_options(parser)  # as prepare reads the table
+    add_trials_table_options(parser)
+
+
+def add_trials_table_options(parser: argparse.ArgumentParser) -> None:
+    """prepare's options that say how a trials table is read (its spec, label
+    rule and classes, the zone of its naive times), declared once by the
+    prepare stage's settings: inspect checks a table as prepare reads it."""
+    import dataclasses
+
+    from mocas_tools.prepare import TRIALS_TABLE_SETTINGS, PrepareOptions
+    from mocas_tools.prepare_stage import PrepareInputs
+
+    for part, kept in ((PrepareInputs, ("spec",)), (PrepareOptions, TRIALS_TABLE_SETTINGS)):
+        others = [field.name for field in dataclasses.fields(part) if field.name not in kept]
+        add_settings_options(parser, part, exclude=others)
 
 
 def run(args: argparse.Namespace) -> None:
     from mocas_tools.errors import InputError
     from mocas_tools.inspect import inspect_paths, render, render_json, write_trials_template
-    from mocas_tools.labels import label_rule
+    from mocas_tools.prepare import PrepareOptions
+    from mocas_tools.prepare_stage import PrepareInputs
     from mocas_tools.progress import status
     from mocas_tools.sources.markers import MarkerChoice
     from mocas_tools.spec import Spec, load_spec
@@ -79,15 +89,16 @@ def run(args: argparse.Namespace) -> None:
         raise InputError("--start-marker and --end-marker go together")
     markers = (None if args.markers is None else
                MarkerChoice(args.markers, args.start_marker, args.end_marker))
-    spec = load_spec(args.spec)
+    spec_name = getattr(args, "spec", PrepareInputs.spec)   # absent unless given
+    spec = load_spec(spec_name)
     if not isinstance(spec, Spec):
-        raise InputError(f"--spec {args.spec}: a windowed-CSV spec names no topics to check")
+        raise InputError(f"--spec {spec_name}: a windowed-CSV spec names no topics to check")
     if args.fields is not None:
         _fields(args, spec)
         return
-    rule = label_rule(args.label_rule, args.labels, args.label_from, args.thresholds,
-                      args.quantiles)
-    report = inspect_paths(args.paths, spec, args.trials, rule, args.timezone)
+    table_options = settings_from_args(PrepareOptions, args)   # as prepare reads the table
+    report = inspect_paths(args.paths, spec, args.trials, table_options.labelling(),
+                           table_options.timezone)
     sys.stdout.write(render_json(report) if args.json else render(report))
     sys.stdout.flush()
     if args.trials_template is not None:

@@ -9,8 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from mocas_tools import artifacts
-from mocas_tools.errors import InputError
-from mocas_tools.synthetic.params import BAG_FORMATS, CohortParams, preset_params
+from mocas_tools.synthetic.params import CohortParams, check_bag_format, preset_params
 
 STAGE = "simulate"
 # Bump when the same parameters and seed would give different recordings.
@@ -31,8 +30,7 @@ def generate_cohort(folder: Path | str, params: CohortParams, seed: int, bag_for
     from mocas_tools.synthetic import model, write
     from mocas_tools.synthetic.signals import RATES_HZ, TOPICS, trial_streams
 
-    if bag_format not in BAG_FORMATS:
-        raise InputError(f"format {bag_format!r}: unknown (choose from {', '.join(BAG_FORMATS)})")
+    check_bag_format(bag_format)
     folder = Path(folder)
     recordings = folder / "recordings"
     recordings.mkdir(parents=True, exist_ok=True)
@@ -95,8 +93,7 @@ def build_cohort(out: Path | str | None = None, root: Path | str = ".", preset: 
     ``root/datasets/cohort-<preset>-<fingerprint>``; reused when present and
     verified (unless ``force``). Written atomically. Returns its path."""
     params = preset_params(preset, participants=participants, false_isa_share=false_isa_share)
-    if bag_format not in BAG_FORMATS:
-        raise InputError(f"--format {bag_format!r}: unknown (choose from {', '.join(BAG_FORMATS)})")
+    check_bag_format(bag_format)
     stage_params = {"preset": preset, "seed": seed, "format": bag_format, "generator": params.to_json()}
     if out is None:
         artifact = artifacts.plan(Path(root) / "datasets", f"cohort-{preset}", STAGE, STAGE_VERSION,

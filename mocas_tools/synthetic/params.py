@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 
 CAMERA_COUNTS = (1, 2, 3, 4, 5)
 ROBOT_SPEEDS = (100, 200, 300)
@@ -241,3 +242,10 @@ def preset_params(name: str, **overrides: Any) -> CohortParams:
     if unknown:
         raise InputError(f"unknown cohort parameter(s): {', '.join(sorted(unknown))}")
     return dataclasses.replace(PRESETS[name], **changes)
+
+
+def check_bag_format(bag_format: str) -> None:
+    """SettingError unless ``bag_format`` is one of BAG_FORMATS."""
+    if bag_format not in BAG_FORMATS:
+        raise SettingError("bag_format", bag_format,
+                           f"unknown (choose from {', '.join(BAG_FORMATS)})", "simulate")
