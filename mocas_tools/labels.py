@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 from mocas_tools.trials import TLX_COLUMNS, TRIALS_CSV, _first_bad, _shown
 from mocas_tools.windows import LABELS
 
@@ -149,7 +150,7 @@ def _cut_at_quantiles(values: np.ndarray, fractions: np.ndarray) -> np.ndarray:
 
 def label_rule(name: str = "workload", labels: Sequence[str] = (), label_from: str | None = None,
                thresholds: Sequence[float] = (), quantiles: str | None = None) -> LabelRule:
-    """The rule prepare's options ask for, checked (InputError naming the flag).
+    """The rule prepare's options ask for, checked (SettingError naming the field).
 
     ``labels`` with ``label_from`` names the classes thresholds or quantiles
     make; without it, the ``label`` column's classes. The rule's name may be
@@ -157,26 +158,26 @@ def label_rule(name: str = "workload", labels: Sequence[str] = (), label_from: s
     ``quantiles`` say which rule is meant.
     """
     if name not in LABEL_RULES:
-        raise InputError(f"--label-rule {name}: must be one of {', '.join(LABEL_RULES)}")
+        raise SettingError("label_rule", name, f"must be one of {', '.join(LABEL_RULES)}")
     labels, thresholds = tuple(labels), tuple(thresholds)
     if name in THREE_LEVEL_RULES and not (labels or label_from or thresholds or quantiles):
         return LabelRule(name)
     if name != "workload" and name in THREE_LEVEL_RULES:
-        raise InputError(f"--label-rule {name} makes the classes {', '.join(LABELS)}; --labels, "
-                         "--label-from, --thresholds and --quantiles make other rules")
+        raise SettingError("label_rule", name, f"makes the classes {', '.join(LABELS)}; "
+                           "--labels, --label-from, --thresholds and --quantiles make other rules")
     if label_from is None:
         if thresholds or quantiles:
-            raise InputError("--thresholds and --quantiles cut a numeric column: name it with "
-                             "--label-from COLUMN")
+            given = ("thresholds", _typed(thresholds)) if thresholds else ("quantiles", quantiles)
+            raise SettingError(*given, "cuts a numeric column: name it with --label-from COLUMN")
         inferred = "label"
     else:
         if bool(thresholds) == bool(quantiles):
-            raise InputError(f"--label-from {label_from}: give either --thresholds T1,T2,... or "
-                             f"--quantiles {'|'.join(QUANTILE_SCOPES)}")
+            raise SettingError("label_from", label_from, "give either --thresholds T1,T2,... or "
+                               f"--quantiles {'|'.join(QUANTILE_SCOPES)}")
         inferred = "thresholds" if thresholds else "quantiles"
     if name not in ("workload", inferred):
-        raise InputError(f"--label-rule {name} does not fit the label options given (they make "
-                         f"the {inferred} rule)")
+        raise SettingError("label_rule", name, "does not fit the label options given (they make "
+                           f"the {inferred} rule)")
     classes = check_classes(labels)
     if inferred == "label":
         return LabelRule("label", classes)
@@ -184,7 +185,7 @@ def label_rule(name: str = "workload", labels: Sequence[str] = (), label_from: s
         cuts = _checked_thresholds(thresholds, len(classes))
         return LabelRule("thresholds", classes, column=label_from, thresholds=cuts)
     if quantiles not in QUANTILE_SCOPES:
-        raise InputError(f"--quantiles {quantiles}: must be one of {', '.join(QUANTILE_SCOPES)}")
+        raise SettingError("quantiles", quantiles, f"must be one of {', '.join(QUANTILE_SCOPES)}")
     return LabelRule("quantiles", classes, column=label_from, scope=quantiles)
 
 
@@ -194,26 +195,30 @@ def check_classes(labels: Sequence[str]) -> tuple[str, ...]:
 
     classes = tuple(str(label).strip() for label in labels)
     if len(classes) < 2:
-        raise InputError(f"--labels {','.join(classes) or '(none)'}: name two or more classes, "
-                         "least workload first (e.g. --labels rest,stress)")
+        raise SettingError("labels", _typed(classes), "name two or more classes, least workload "
+                           "first (e.g. --labels rest,stress)")
     bad = [name for name in classes if not re.fullmatch(CLASS_NAME_PATTERN, name)]
     if bad:
-        raise InputError(f"--labels: class {bad[0]!r} must be letters, digits, '_', '-' or '.' "
-                         "(it names a probability column, prob_<class>)")
+        raise SettingError("labels", _typed(classes), f"class {bad[0]!r} must be letters, "
+                           "digits, '_', '-' or '.' (it names a probability column, prob_<class>)")
     if len(set(classes)) != len(classes):
         twice = next(name for name in classes if classes.count(name) > 1)
-        raise InputError(f"--labels: class {twice!r} is named twice")
+        raise SettingError("labels", _typed(classes), f"class {twice!r} is named twice")
     return classes
+
+
+def _typed(values: Sequence[object]) -> str:
+    """A sequence setting as it is typed (``rest,stress``; ``3,6``), for its error."""
+    return ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values) or "(none)"
 
 
 def _checked_thresholds(thresholds: Sequence[float], classes: int) -> tuple[float, ...]:
     cuts = tuple(float(value) for value in thresholds)
     if len(cuts) != classes - 1:
-        raise InputError(f"--thresholds {','.join(f'{c:g}' for c in cuts)}: {classes} classes "
-                         f"need {classes - 1} threshold(s)")
+        raise SettingError("thresholds", _typed(cuts), f"{classes} classes need {classes - 1} "
+                           "threshold(s)")
     if not all(math.isfinite(c) for c in cuts) or any(b <= a for a, b in zip(cuts, cuts[1:])):
-        raise InputError(f"--thresholds {','.join(f'{c:g}' for c in cuts)}: must be finite and "
-                         "increasing")
+        raise SettingError("thresholds", _typed(cuts), "must be finite and increasing")
     return cuts
 
 

@@ -78,16 +78,18 @@ def test_a_long_unlisted_label_is_shown_cut():
 
 
 @pytest.mark.parametrize("options, message", [
-    ({"labels": ("rest",)}, r"--labels rest: name two or more classes"),
+    ({"labels": ("rest",)}, r"labels 'rest': name two or more classes"),
     ({"labels": ("rest", "rest")}, r"class 'rest' is named twice"),
     ({"labels": ("rest", "a b")}, r"class 'a b' must be letters"),
     ({"labels": ("a", "b", "c"), "label_from": "s", "thresholds": (3,)},
-     r"--thresholds 3: 3 classes need 2 threshold"),
+     r"thresholds '3': 3 classes need 2 threshold"),
     ({"labels": ("a", "b", "c"), "label_from": "s", "thresholds": (6, 3)}, r"must be finite and "
                                                                             r"increasing"),
     ({"labels": ("a", "b"), "label_from": "s"}, r"give either --thresholds"),
-    ({"labels": ("a", "b"), "thresholds": (3,)}, r"name it with --label-from"),
-    ({"labels": ("a", "b"), "label_from": "s", "quantiles": "week"}, r"--quantiles week"),
+    ({"labels": ("a", "b"), "thresholds": (3,)},
+     r"thresholds '3': cuts a numeric column: name it with --label-from"),
+    ({"labels": ("a", "b"), "label_from": "s", "quantiles": "week"},
+     r"quantiles 'week': must be one of all, participant"),
     ({"name": "isa-tertiles", "labels": ("a", "b")}, r"makes the classes low, medium, high"),
     ({"name": "thresholds", "labels": ("a", "b")}, r"they make the label rule"),
 ])

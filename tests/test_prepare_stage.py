@@ -33,6 +33,16 @@ def test_a_bad_option_is_one_line_in_its_spelling_and_writes_nothing(tmp_path, c
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("command", ["prepare", "inspect"])
+def test_a_label_rule_error_names_the_option_as_typed(tmp_path, capsys, command):
+    (tmp_path / "trials.csv").write_text("participant,trial,recording,start_ns,end_ns\n")
+    root = ["--root", str(tmp_path / "r")] if command == "prepare" else []   # inspect writes none
+    assert main([command, str(tmp_path), "--labels", "rest", *root]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"awac {command}: error: --labels rest: name two or more classes, least workload first "
+        "(e.g. --labels rest,stress)"]
+
+
 def test_the_function_refuses_what_the_command_refuses(tmp_path):
     with pytest.raises(SettingError, match="window_s"):
         stages.prepare(source=tmp_path, window_s=0, root=tmp_path)

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from awac.cli import add_command, add_settings_options, settings_from_args
+from awac.cli import add_command, add_settings_options, option_errors, settings_from_args
 
 DESCRIPTION = """\
 Report, per recording (a ROS2 bag file or folder, an E4 connect export, an
@@ -97,8 +97,9 @@ def run(args: argparse.Namespace) -> None:
         _fields(args, spec)
         return
     table_options = settings_from_args(PrepareOptions, args)   # as prepare reads the table
-    report = inspect_paths(args.paths, spec, args.trials, table_options.labelling(),
-                           table_options.timezone)
+    with option_errors(PrepareOptions):
+        rule = table_options.labelling()
+    report = inspect_paths(args.paths, spec, args.trials, rule, table_options.timezone)
     sys.stdout.write(render_json(report) if args.json else render(report))
     sys.stdout.flush()
     if args.trials_template is not None:
