@@ -31,9 +31,17 @@ def _command_parser(command: str) -> argparse.ArgumentParser:
 
 
 def _uses(command: str, name: str) -> bool:
-    """Whether the command's code reads the parsed option ``name``: an attribute
-    ``args.<name>`` loaded in its module (the demo passes its own on), as
-    Python parses the module, so a comment or a string naming it does not count."""
+    """Whether the command's code reads the parsed option ``name``: a field of
+    one of its stage's settings parts, or else an attribute ``args.<name>``
+    loaded in its module (the demo passes its own on), as Python parses the
+    module, so a comment or a string naming it does not count."""
+    from awac import stages
+
+    if command in stages.STAGES:
+        import dataclasses
+
+        return any(name == field.name for part in stages.stage(command).parts
+                   for field in dataclasses.fields(part))
     module = importlib.import_module(f"awac.commands.{command.replace('-', '_')}")
     tree = ast.parse(Path(module.__file__).read_text())
     return any(isinstance(node, ast.Attribute) and node.attr == name
