@@ -71,7 +71,8 @@ class PrepareOptions:
     rate_hz: float = setting(100.0, "common target rate (Hz) for modalities the spec gives none",
                              above=0, flag="rate", metavar="RATE")
     # The trials table's options (TRIALS_TABLE_SETTINGS): inspect checks a table with them too.
-    # label, thresholds and quantiles are named by --labels, --label-from (a dataset's params).
+    # Every rule is a choice: a dataset's params name the label, thresholds and quantiles rules
+    # too, and a worker rebuilds PrepareOptions from them.
     label_rule: str = setting("workload", "window label: the trials table's workload, or ISA / "
                               "raw NASA-TLX tertiles over all trials (label, thresholds and "
                               "quantiles follow from --labels and --label-from)",

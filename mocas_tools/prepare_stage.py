@@ -59,9 +59,10 @@ def build_dataset(inputs: PrepareInputs, options: PrepareOptions, output: Output
 
     spec = load_spec(inputs.spec)
     if isinstance(spec, WindowedCsvSpec):
-        given = "labels" if options.labels else "label_from" if options.label_from else None
+        given = (("labels", ",".join(options.labels)) if options.labels else
+                 ("label_from", options.label_from) if options.label_from else None)
         if given is not None:
-            raise SettingError(given, getattr(options, given),
+            raise SettingError(*given,
                                f"spec {spec.name} reads windowed CSVs, whose rows carry their "
                                "own label (low, medium, high)", NAME)
         # Rows are windows already: the window, rate and label options do not apply.

@@ -43,6 +43,14 @@ def test_a_label_rule_error_names_the_option_as_typed(tmp_path, capsys, command)
         "(e.g. --labels rest,stress)"]
 
 
+def test_a_windowed_csv_refuses_label_options(tmp_path, capsys):
+    assert main(["prepare", str(tmp_path), "--spec", "husformer_csv", "--labels", "a,b",
+                 "--root", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "awac prepare: error: --labels a,b: spec husformer_csv reads windowed CSVs, whose rows "
+        "carry their own label (low, medium, high)"]
+
+
 def test_the_function_refuses_what_the_command_refuses(tmp_path):
     with pytest.raises(SettingError, match="window_s"):
         stages.prepare(source=tmp_path, window_s=0, root=tmp_path)
