@@ -1,8 +1,7 @@
 """`awac demo`: every stage, from the synthetic cohort to the evaluated allocator
-and the paper's reproduction, through the same command functions a user runs.
+and the paper's reproduction, through the same stage functions a user calls
+(`awac.stages`, whose settings and defaults are the commands').
 
-Each stage is invoked by parsing its own command line (so the demo exercises the
-CLI's defaults and checks exactly as a user would) and calling its ``run``.
 Stages skip themselves when their artifact exists and verifies, so a re-run of
 the demo only redoes what changed.
 """
@@ -12,36 +11,37 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from awac.demo.transitions import write_transitions
 from mocas_tools.progress import status
 
 LFLSTM_STAGE = "fit-apm lflstm (participant)"
 
-# Per-preset stage options. `tiny` is sized for the test suite (about a minute
-# on 2 cores), `default` for the 10-minute demo.
-PRESET_OPTIONS: dict[str, dict[str, list[str]]] = {
+# Per-preset stage settings (by the stage functions' names). `tiny` is sized
+# for the test suite (about a minute on 2 cores), `default` for the 10-minute demo.
+PRESET_OPTIONS: dict[str, dict[str, dict[str, Any]]] = {
     "tiny": {
-        "simulate": ["--preset", "tiny"],
-        "prepare": ["--workers", "1"],
-        "fit-apm": ["--max-epochs", "2", "--folds", "4"],
-        "fit-apm lflstm": ["--model", "lflstm", "--max-epochs", "2", "--folds", "4"],
-        "fit-hpm": ["--bootstrap", "50"],
+        "simulate": {"preset": "tiny"},
+        "prepare": {"workers": 1},
+        "fit-apm": {"max_epochs": 2, "folds": 4},
+        "fit-apm lflstm": {"model": "lflstm", "max_epochs": 2, "folds": 4},
+        "fit-hpm": {"bootstrap": 50},
         # Nine usable trials give a degenerate HPM (docs/hpm.md); the tiny run
         # exists to exercise every stage, so it trains on it anyway, and the
         # report says that it is flagged.
-        "train-allocator": ["--timesteps", "4096", "--n-envs", "4", "--eval-states", "1000",
-                            "--allow-degenerate"],
-        "evaluate": ["--states", "1000"],
+        "train-allocator": {"timesteps": 4096, "n_envs": 4, "eval_states": 1000,
+                            "allow_degenerate": True},
+        "evaluate": {"states": 1000},
     },
     "default": {
-        "simulate": ["--preset", "default"],
-        "prepare": ["--workers", "2"],
-        "fit-apm": ["--folds", "5"],
-        "fit-apm lflstm": ["--model", "lflstm", "--folds", "5"],
-        "fit-hpm": [],
-        "train-allocator": [],
-        "evaluate": ["--states", "10000"],
+        "simulate": {"preset": "default"},
+        "prepare": {"workers": 2},
+        "fit-apm": {"folds": 5},
+        "fit-apm lflstm": {"model": "lflstm", "folds": 5},
+        "fit-hpm": {},
+        "train-allocator": {},
+        "evaluate": {"states": 10_000},
     },
 }
 
@@ -71,16 +71,23 @@ class DemoRun:
             return str(path)
 
 
-def _run_stage(run: DemoRun, label: str, argv: list[str], common: list[str]) -> Path:
-    """Parse one stage's command line and run it, timing it."""
-    from awac.cli import build_parser, print_summary
+def _run_stage(run: DemoRun, label: str, command: str, common: dict[str, Any],
+               **values: Any) -> Path:
+    """Run one stage's function (awac.stages) with ``values`` and the root,
+    force and (for a stage that takes one) seed in ``common``, timing it."""
+    from awac import stages
 
-    args = build_parser().parse_args(argv + common)
-    status(f"[bold cyan]demo[/bold cyan] {label}: awac {' '.join(argv)}")
+    stage = stages.stage(command)
+    taken = {parameter.name for parameter in stage.parameters()}
+    values = {**{key: value for key, value in common.items() if key in taken}, **values}
+    shown = ", ".join(f"{key}={value!r}" for key, value in values.items()
+                      if key not in ("root", "force"))
+    status(f"[bold cyan]demo[/bold cyan] {label}: awac.stages.{stage.function_name}({shown})")
     started_wall, started = time.time(), time.perf_counter()
-    path = Path(args.run(args))
+    path = Path(stage(**values))
     seconds = time.perf_counter() - started
-    print_summary(args, path)
+    for line in stage.summarize(path) if stage.summarize else ():
+        status(line)
     # A stage that reused its artifact left the manifest as it was.
     manifest = path / "manifest.json"
     reused = manifest.is_file() and manifest.stat().st_mtime < started_wall
@@ -95,32 +102,27 @@ def run_pipeline(preset: str, root: Path, seed: int, force: bool) -> DemoRun:
     every artifact is and how long it took. (--quiet is the process's, set once
     by the command line; each stage's errors reach the demo's own handling.)"""
     options = PRESET_OPTIONS[preset]
-    # prepare and reproduce draw no random numbers, and take no --seed.
-    unseeded = ["--root", str(root)] + ["--force"] * force
-    common = [*unseeded, "--seed", str(seed)]
+    common = {"root": root, "force": force, "seed": seed}
     run = DemoRun(preset, root)
-    cohort = _run_stage(run, "simulate", ["simulate", *options["simulate"]], common)
-    dataset = _run_stage(run, "prepare",
-                         ["prepare", str(cohort), "--spec", "mocas", *options["prepare"]], unseeded)
-    apm = _run_stage(run, "fit-apm (participant)",
-                     ["fit-apm", str(dataset), "--split", "participant", *options["fit-apm"]], common)
+    cohort = _run_stage(run, "simulate", "simulate", common, **options["simulate"])
+    dataset = _run_stage(run, "prepare", "prepare", common, source=cohort, spec="mocas",
+                         **options["prepare"])
+    apm = _run_stage(run, "fit-apm (participant)", "fit-apm", common, dataset=dataset,
+                     split="participant", **options["fit-apm"])
     # The window split only shows how much the published protocol's leak
     # inflates the score: its folds, no model to deploy.
-    _run_stage(run, "fit-apm (window)",
-               ["fit-apm", str(dataset), "--split", "window", "--no-final-model",
-                *options["fit-apm"]], common)
+    _run_stage(run, "fit-apm (window)", "fit-apm", common, dataset=dataset, split="window",
+               final_model=False, **options["fit-apm"])
     if "fit-apm lflstm" in options:  # the second APM, on the same participant folds
-        _run_stage(run, LFLSTM_STAGE, ["fit-apm", str(dataset), "--split", "participant",
-                                       *options["fit-apm lflstm"]], common)
-    hpm = _run_stage(run, "fit-hpm",
-                     ["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), *options["fit-hpm"]],
-                     common)
-    allocator = _run_stage(run, "train-allocator",
-                           ["train-allocator", "--hpm", str(hpm), *options["train-allocator"]], common)
-    _run_stage(run, "evaluate", ["evaluate", "--allocator", str(allocator), *options["evaluate"]],
-               common)
+        _run_stage(run, LFLSTM_STAGE, "fit-apm", common, dataset=dataset, split="participant",
+                   **options["fit-apm lflstm"])
+    hpm = _run_stage(run, "fit-hpm", "fit-hpm", common, dataset=dataset, apm=apm,
+                     **options["fit-hpm"])
+    allocator = _run_stage(run, "train-allocator", "train-allocator", common, hpm=hpm,
+                           **options["train-allocator"])
+    _run_stage(run, "evaluate", "evaluate", common, allocator=str(allocator),
+               **options["evaluate"])
     transitions = write_transitions(allocator, hpm, root / "reports" / "demo-inputs", seed)
-    _run_stage(run, "reproduce",
-               ["reproduce", "--out", str(root / "reports" / "reproduce"), "--hpm", str(hpm),
-                "--transitions", str(transitions)], unseeded)
+    _run_stage(run, "reproduce", "reproduce", common, out=root / "reports" / "reproduce",
+               hpm=hpm, transitions=transitions)
     return run
