@@ -266,67 +266,101 @@ def _align_modality(job: RecordingJob, modality: ModalitySpec, options: PrepareO
             pairs[0][1] if len(pairs) == 1 else np.maximum.reduce([m for _, m in pairs]))
 
 
+# one modality's decoded messages in one namespace: (topic, times, values) per topic
+_TopicSeries = list[tuple[str, np.ndarray, np.ndarray]]
+
+
+def _read_recording(job: RecordingJob, modalities: list[ModalitySpec], namespaces: list[str],
+                    options: PrepareOptions, result: RecordingResult):
+    """The recording's files read for every modality's topics in every namespace, each
+    file checked to lie inside the allowed roots; what the reader counted and noted
+    (messages, available topics, notes, recovery) goes into ``result``."""
+    from mocas_tools.sources.merged import read_sources
+
+    topics = [qualified(namespace, topic) for namespace in namespaces
+              for modality in modalities for topic in modality.topics]
+    recording = read_sources(recording_parts(job.path), topics,
+                             replace(read_options(job.spec), recover=options.recover))
+    for file in recording.files:
+        _check_inside(file, job.roots)
+    result.messages = recording.messages()
+    result.available = list(recording.available)
+    result.notes = list(recording.notes)
+    result.recovery = recording.recovery.to_json() if recording.recovery else None
+    return recording
+
+
+def _namespace_series(job: RecordingJob, recording, modality: ModalitySpec, namespace: str,
+                      result: RecordingResult) -> _TopicSeries | None:
+    """One modality's ``(topic, times, values)`` per topic in one namespace, decoded and
+    cleaned (duplicates and constant channels counted into ``result``); None, with the
+    first absent topic noted in ``result.missing_topics``, when a topic is not there."""
+    found = {topic: recording.find(qualified(namespace, topic)) for topic in modality.topics}
+    absent = [qualified(namespace, t) for t, name in found.items() if name is None]
+    if absent:
+        result.missing_topics.setdefault(modality.name, absent[0])
+        return None
+    per_topic = []
+    for position, topic in enumerate(modality.topics):
+        data = recording.topics[found[topic]]
+        times, values = _topic_values(data, modality, job.path)
+        times, values, duplicates = series_clean(times, values, _where(job.path, data))
+        result.duplicates += duplicates
+        result.constant_channels += _constant_channels(modality, position, values)
+        per_topic.append((data.topic, times, values))
+    return per_topic
+
+
+def _recording_series(job: RecordingJob, recording, modalities: list[ModalitySpec],
+                      namespaces: list[str], result: RecordingResult
+                      ) -> dict[tuple[str, str], _TopicSeries]:
+    """(namespace, modality) -> [(topic, times, values)], for every pair whose topics
+    are all in the recording."""
+    series: dict[tuple[str, str], _TopicSeries] = {}
+    for modality in modalities:
+        for namespace in namespaces:
+            per_topic = _namespace_series(job, recording, modality, namespace, result)
+            if per_topic is not None:
+                series[(namespace, modality.name)] = per_topic
+    return series
+
+
+def _check_trials_in_recording(job: RecordingJob,
+                               series: dict[tuple[str, str], _TopicSeries]) -> None:
+    """Every trial inside the time span its namespace's messages cover."""
+    spans = {}
+    for (namespace, _), per_topic in series.items():
+        for _, times, _ in per_topic:
+            if len(times):
+                first, last = spans.get(namespace, (times[0], times[-1]))
+                spans[namespace] = (min(first, times[0]), max(last, times[-1]))
+    for trial in job.trials:
+        span = spans.get(trial.get("namespace", ""))
+        if span is not None:
+            _check_trial_in_recording(trial, (int(span[0]), int(span[1])), job.path)
+
+
 def prepare_recording(job: RecordingJob) -> RecordingResult:
     """Read, decode, align and window one recording (runs in a worker process).
 
     Bad input comes back as ``error`` (the message names the file), so the
     parent decides between failing and --skip-bad.
     """
-    from mocas_tools.sources.merged import read_sources
-
     result = RecordingResult(job.recording)
     try:
         modalities = [_modality_from_json(name, entry)
                       for name, entry in job.spec["modalities"].items()]
         options = PrepareOptions(**job.options)
         namespaces = sorted({trial.get("namespace", "") for trial in job.trials})
-        topics = [qualified(namespace, topic) for namespace in namespaces
-                  for modality in modalities for topic in modality.topics]
-        recording = read_sources(recording_parts(job.path), topics,
-                                 replace(read_options(job.spec), recover=options.recover))
-        for file in recording.files:
-            _check_inside(file, job.roots)
-        result.messages = recording.messages()
-        result.available = list(recording.available)
-        result.notes = list(recording.notes)
-        result.recovery = recording.recovery.to_json() if recording.recovery else None
-        # (namespace, modality) -> [(topic, times, values)]
-        series: dict[tuple[str, str], list[tuple[str, np.ndarray, np.ndarray]]] = {}
-        for modality in modalities:
-            for namespace in namespaces:
-                found = {topic: recording.find(qualified(namespace, topic))
-                         for topic in modality.topics}
-                absent = [qualified(namespace, t) for t, name in found.items() if name is None]
-                if absent:
-                    result.missing_topics.setdefault(modality.name, absent[0])
-                    continue
-                per_topic = []
-                for position, topic in enumerate(modality.topics):
-                    data = recording.topics[found[topic]]
-                    times, values = _topic_values(data, modality, job.path)
-                    times, values, duplicates = series_clean(times, values,
-                                                             _where(job.path, data))
-                    result.duplicates += duplicates
-                    result.constant_channels += _constant_channels(modality, position, values)
-                    per_topic.append((data.topic, times, values))
-                series[(namespace, modality.name)] = per_topic
-        spans = {}
-        for (namespace, _), per_topic in series.items():
-            for _, times, _ in per_topic:
-                if len(times):
-                    first, last = spans.get(namespace, (times[0], times[-1]))
-                    spans[namespace] = (min(first, times[0]), max(last, times[-1]))
-        for trial in job.trials:
-            span = spans.get(trial.get("namespace", ""))
-            if span is not None:
-                _check_trial_in_recording(trial, (int(span[0]), int(span[1])), job.path)
+        recording = _read_recording(job, modalities, namespaces, options, result)
+        series = _recording_series(job, recording, modalities, namespaces, result)
+        _check_trials_in_recording(job, series)
         recovered = recording.recovery is not None
         starts = np.array([trial["start_ns"] for trial in job.trials], dtype=np.int64)
         ends = np.array([trial["end_ns"] for trial in job.trials], dtype=np.int64)
         for modality in modalities:
-            if modality.name in result.missing_topics:
-                continue
-            _align_modality(job, modality, options, series, starts, ends, recovered, result)
+            if modality.name not in result.missing_topics:
+                _align_modality(job, modality, options, series, starts, ends, recovered, result)
     except FieldError as err:
         return RecordingResult(job.recording, error=f"{job.path}: {err}", spec_error=True)
     except InputError as err:

@@ -18,7 +18,7 @@ import numpy as np
 from scipy import signal as sps
 
 from mocas_tools import ros2_cdr
-from mocas_tools.synthetic.model import NS_PER_S, LatentTrace, TrialPlan, rng_for
+from mocas_tools.synthetic.model import NS_PER_S, LatentTrace, Participant, TrialPlan, rng_for
 from mocas_tools.synthetic.params import CohortParams
 
 E4 = "biosensors/empatica_e4"
@@ -130,27 +130,27 @@ def _trial_window_s(plan: TrialPlan) -> tuple[float, float]:
 
 # --------------------------------------------------------------------------- E4
 
-def e4_generate(params: CohortParams, seed: int, plan: TrialPlan, trace: LatentTrace,
-                glitches: Glitches) -> dict[str, Stream]:
-    person = plan.participant
-    rng = rng_for(seed, person.index + 1, plan.trial, STREAM_E4)
-    duration = plan.bag_duration_s
-    noise = params.noise_scale
-    grid = trace.time_s
-    load_grid = trace.load_at(params, grid)
-    streams: dict[str, Stream] = {}
+@dataclass
+class _Heart:
+    """The trial's PPG waveform at neurokit2's reference rate, the warp from bag time
+    to reference time, and the beats (s since bag start) mapped back through it."""
 
-    # Heart: the PPG waveform comes from neurokit2 at a constant reference rate,
-    # then its time axis is warped so the instantaneous heart rate follows the
-    # load; beats are the waveform's peaks mapped through the same warp.
+    reference: np.ndarray
+    reference_time: np.ndarray
+    warped: np.ndarray
+    beat_times: np.ndarray
+
+
+def _heart(person: Participant, grid: np.ndarray, load_grid: np.ndarray, trial_load: float,
+           duration: float, rng: np.random.Generator) -> _Heart:
+    """The PPG waveform comes from neurokit2 at a constant reference rate, then its
+    time axis is warped so the instantaneous heart rate follows the load; beats are
+    the waveform's peaks mapped through the same warp. ``trial_load`` sets the HRV."""
     heart_rate = person.hr_base + person.hr_gain * load_grid
     hr_ref = float(heart_rate.mean())
     warped = np.concatenate([[0.0], np.cumsum((heart_rate[1:] + heart_rate[:-1]) / 2.0
                                               * np.diff(grid))]) / hr_ref
     sim_rate = 128
-    trial_start, trial_end = _trial_window_s(plan)
-    in_trial = (grid >= trial_start) & (grid < trial_end)
-    trial_load = float(np.clip(load_grid[in_trial].mean(), 0.0, 1.5))  # sets the trial's HRV
     rmssd_s = person.rmssd_base_ms * (1.0 - person.rmssd_drop * trial_load) / 1000.0
     period_s = 60.0 / hr_ref
     # neurokit2 moves each wave onset earlier by o_i ~ U(0, w * period), so
@@ -167,33 +167,54 @@ def e4_generate(params: CohortParams, seed: int, plan: TrialPlan, trace: LatentT
     peaks = nk.ppg_findpeaks(ppg_reference, sampling_rate=sim_rate)["PPG_Peaks"]
     beat_times = np.interp(reference_time[peaks], warped, grid, right=np.nan)
     beat_times = beat_times[np.isfinite(beat_times) & (beat_times < duration)]
+    return _Heart(ppg_reference, reference_time, warped, beat_times)
 
-    bvp_t = sample_times(duration, RATES_HZ[f"{E4}/bvp"], rng)
-    bvp_clean = np.interp(np.interp(bvp_t, grid, warped), reference_time, ppg_reference)
+
+def _e4_bvp(params: CohortParams, plan: TrialPlan, grid: np.ndarray, heart: _Heart,
+            glitches: Glitches, rng: np.random.Generator) -> Stream:
+    """Blood volume pulse: the warped PPG waveform, sensor noise, motion artefacts."""
+    bvp_t = sample_times(plan.bag_duration_s, RATES_HZ[f"{E4}/bvp"], rng)
+    bvp_clean = np.interp(np.interp(bvp_t, grid, heart.warped), heart.reference_time,
+                          heart.reference)
     motion_bvp = motion_envelope(bvp_t, glitches)
-    bvp = (params.bvp_scale * (bvp_clean - ppg_reference.mean())
-           + rng.normal(0.0, params.bvp_noise * noise, bvp_t.size)
+    bvp = (params.bvp_scale * (bvp_clean - heart.reference.mean())
+           + rng.normal(0.0, params.bvp_noise * params.noise_scale, bvp_t.size)
            + params.artifact_bvp * motion_bvp * ou_noise(rng, (bvp_t.size,), 1.0, 3.0))
-    streams[f"{E4}/bvp"] = Stream(to_log_ns(plan, bvp_t, params, 64.0, rng), bvp.astype(np.float32))
+    return Stream(to_log_ns(plan, bvp_t, params, 64.0, rng), bvp.astype(np.float32))
 
+
+def _e4_ibi(params: CohortParams, plan: TrialPlan, beat_times: np.ndarray, glitches: Glitches,
+            rng: np.random.Generator) -> Stream:
+    """One inter-beat interval per beat, logged at the beat."""
     ibi = np.diff(beat_times)
     ibi_t = beat_times[1:]
     # The E4 reports no IBI while the wrist moves: the beat is not detectable.
     # (Beats are at least 0.4 s apart; the jitter bound of a 4 Hz topic keeps their order.)
     keep = motion_envelope(ibi_t, glitches) == 0.0
-    streams[f"{E4}/ibi"] = Stream(to_log_ns(plan, ibi_t[keep], params, 4.0, rng),
-                                  ibi[keep].astype(np.float32))
+    return Stream(to_log_ns(plan, ibi_t[keep], params, 4.0, rng), ibi[keep].astype(np.float32))
 
-    hr_t = sample_times(duration, RATES_HZ[f"{E4}/hr"], rng)
+
+def _e4_hr(params: CohortParams, plan: TrialPlan, grid: np.ndarray, beat_times: np.ndarray,
+           rng: np.random.Generator) -> Stream:
+    """Heart rate: the beats' instantaneous rate, smoothed as the device does."""
+    ibi = np.diff(beat_times)
+    ibi_t = beat_times[1:]
+    hr_t = sample_times(plan.bag_duration_s, RATES_HZ[f"{E4}/hr"], rng)
     instantaneous = np.interp(grid, ibi_t, 60.0 / ibi)
     lag = math.exp(-(grid[1] - grid[0]) / 3.0)  # the E4 averages over seconds of beats
     smoothed, _ = sps.lfilter([1.0 - lag], [1.0, -lag], instantaneous, zi=[lag * instantaneous[0]])
-    hr = np.interp(hr_t, grid, smoothed) + rng.normal(0.0, params.hr_noise_bpm * noise, hr_t.size)
-    streams[f"{E4}/hr"] = Stream(to_log_ns(plan, hr_t, params, 1.0, rng), hr.astype(np.float32))
+    hr = (np.interp(hr_t, grid, smoothed)
+          + rng.normal(0.0, params.hr_noise_bpm * params.noise_scale, hr_t.size))
+    return Stream(to_log_ns(plan, hr_t, params, 1.0, rng), hr.astype(np.float32))
 
-    # Skin conductance: a tonic level that is higher and slowly rising under
-    # load, plus skin conductance responses whose shape is neurokit2's SCR model
-    # and whose rate rises with load.
+
+def _e4_gsr(params: CohortParams, plan: TrialPlan, trace: LatentTrace,
+            rng: np.random.Generator) -> Stream:
+    """Skin conductance: a tonic level that is higher and slowly rising under load,
+    plus skin conductance responses whose shape is neurokit2's SCR model and whose
+    rate rises with load."""
+    person = plan.participant
+    duration = plan.bag_duration_s
     eda_rate = 16
     eda_grid = np.arange(int(math.ceil(duration * eda_rate)) + 1) / eda_rate
     eda_load = trace.load_at(params, eda_grid)
@@ -216,22 +237,33 @@ def e4_generate(params: CohortParams, seed: int, plan: TrialPlan, trace: LatentT
     phasic = sum(np.convolve(impulses[k], templates[k])[: eda_grid.size] for k in range(3))
     gsr_t = sample_times(duration, RATES_HZ[f"{E4}/gsr"], rng)
     gsr = (np.interp(gsr_t, eda_grid, tonic * (1.0 + phasic))
-           + rng.normal(0.0, params.gsr_noise_us * noise, gsr_t.size))
-    streams[f"{E4}/gsr"] = Stream(to_log_ns(plan, gsr_t, params, 4.0, rng),
-                                  np.clip(gsr, 0.01, None).astype(np.float32))
+           + rng.normal(0.0, params.gsr_noise_us * params.noise_scale, gsr_t.size))
+    return Stream(to_log_ns(plan, gsr_t, params, 4.0, rng),
+                  np.clip(gsr, 0.01, None).astype(np.float32))
 
-    # Skin temperature falls slowly during a demanding trial.
-    st_t = sample_times(duration, RATES_HZ[f"{E4}/st"], rng)
+
+def _e4_st(params: CohortParams, plan: TrialPlan, trial_load: float,
+           rng: np.random.Generator) -> Stream:
+    """Skin temperature falls slowly during a demanding trial."""
+    person = plan.participant
+    noise = params.noise_scale
+    trial_start, trial_end = _trial_window_s(plan)
+    st_t = sample_times(plan.bag_duration_s, RATES_HZ[f"{E4}/st"], rng)
     progress = np.clip((st_t - trial_start) / (trial_end - trial_start), 0.0, 1.0)
     st = (person.skin_temp + rng.normal(0.0, params.skin_temp_trial_sd)
           - person.skin_temp_drop * trial_load * progress
           + ou_noise(rng, (st_t.size,), params.skin_temp_fluctuation * noise, 40.0)
           + rng.normal(0.0, params.skin_temp_noise * noise, st_t.size))
-    streams[f"{E4}/st"] = Stream(to_log_ns(plan, st_t, params, 4.0, rng), st.astype(np.float32))
+    return Stream(to_log_ns(plan, st_t, params, 4.0, rng), st.astype(np.float32))
 
-    # Wrist acceleration (E4 units, 1/64 g): gravity, sensor noise, mouse
-    # movements whose rate grows with the camera views to attend, artefacts.
-    acc_t = sample_times(duration, RATES_HZ[f"{E4}/acc"], rng)
+
+def _e4_acc(params: CohortParams, plan: TrialPlan, grid: np.ndarray, in_trial: np.ndarray,
+            glitches: Glitches, rng: np.random.Generator) -> Stream:
+    """Wrist acceleration (E4 units, 1/64 g): gravity, sensor noise, mouse movements
+    whose rate grows with the camera views to attend, artefacts."""
+    person = plan.participant
+    noise = params.noise_scale
+    acc_t = sample_times(plan.bag_duration_s, RATES_HZ[f"{E4}/acc"], rng)
     move_rate = np.where(in_trial, params.mouse_moves_per_min_per_camera * plan.cameras, 1.0)
     moves = poisson_events(rng, grid, move_rate)
     movement = np.zeros((3, acc_t.size))
@@ -243,9 +275,27 @@ def e4_generate(params: CohortParams, seed: int, plan: TrialPlan, trace: LatentT
     acc = (np.asarray(person.acc_gravity)[:, None] + movement
            + rng.normal(0.0, params.acc_noise * noise, (3, acc_t.size))
            + params.artifact_acc * motion_envelope(acc_t, glitches) * ou_noise(rng, (3, acc_t.size), 1.0, 4.0))
-    streams[f"{E4}/acc"] = Stream(to_log_ns(plan, acc_t, params, 32.0, rng),
-                                  np.round(acc.T).astype(np.float32))
+    return Stream(to_log_ns(plan, acc_t, params, 32.0, rng), np.round(acc.T).astype(np.float32))
 
+
+def e4_generate(params: CohortParams, seed: int, plan: TrialPlan, trace: LatentTrace,
+                glitches: Glitches) -> dict[str, Stream]:
+    """The E4's topics, each drawn in turn from the device's one rng stream (so the
+    order of the calls below is part of the cohort's bytes)."""
+    rng = rng_for(seed, plan.participant.index + 1, plan.trial, STREAM_E4)
+    grid = trace.time_s
+    load_grid = trace.load_at(params, grid)
+    trial_start, trial_end = _trial_window_s(plan)
+    in_trial = (grid >= trial_start) & (grid < trial_end)
+    trial_load = float(np.clip(load_grid[in_trial].mean(), 0.0, 1.5))
+    heart = _heart(plan.participant, grid, load_grid, trial_load, plan.bag_duration_s, rng)
+    streams: dict[str, Stream] = {}
+    streams[f"{E4}/bvp"] = _e4_bvp(params, plan, grid, heart, glitches, rng)
+    streams[f"{E4}/ibi"] = _e4_ibi(params, plan, heart.beat_times, glitches, rng)
+    streams[f"{E4}/hr"] = _e4_hr(params, plan, grid, heart.beat_times, rng)
+    streams[f"{E4}/gsr"] = _e4_gsr(params, plan, trace, rng)
+    streams[f"{E4}/st"] = _e4_st(params, plan, trial_load, rng)
+    streams[f"{E4}/acc"] = _e4_acc(params, plan, grid, in_trial, glitches, rng)
     # The E4's button: pressed at the trial's start and end (marks the span).
     streams[f"{E4}/tag"] = Stream(np.array([plan.start_ns, plan.end_ns], dtype=np.int64), None)
     return streams
