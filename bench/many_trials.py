@@ -48,7 +48,7 @@ RATE_HZ = 2.0 * FAST_HZ
 def write_recording(path: Path, seconds: int, start_ns: int, rng: np.random.Generator) -> None:
     """One bag: ``seconds`` (plus a second either side) of both signals."""
     sys.path.insert(0, str(REPO / "tests"))
-    from test_prepare_bags import write_mcap
+    from bag_fixtures import write_mcap
 
     topics = {}
     for topic, rate in (("e4/bvp", FAST_HZ), ("e4/gsr", SLOW_HZ)):

@@ -116,7 +116,7 @@ target_rate_hz = 4
 def write_short_trials(folder, seed=5):
     """Two bags of 40 s (one with a 1 s gap in bvp and a NaN in gsr) and 70 short
     trials of 1 to 2.5 s with answers, some running past a bag's end."""
-    from test_prepare_bags import TRIAL_ROW, write_mcap
+    from bag_fixtures import TRIAL_ROW, write_mcap
 
     rng = np.random.default_rng(seed)
     rows = []

@@ -19,10 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from fixtures import make_tiny_cohort
+from fixtures import FAST, make_dataset, make_tiny_cohort
 from mocas_tools import artifacts
 from mocas_tools.windows import read_windows
-from test_fit_apm import FAST, make_dataset
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not sys.platform.startswith("linux"),

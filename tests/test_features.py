@@ -207,7 +207,9 @@ def test_baseline_uses_fit_apms_folds():
         assert set(oof.index[oof["fold"] == fold.index]) == set(fold.test.tolist())
 
 
-@pytest.mark.parametrize("classifier", list(feature_baseline.CLASSIFIERS))
+@pytest.mark.parametrize("classifier", [
+    pytest.param(name, marks=pytest.mark.slow) if name == "random_forest" else name
+    for name in feature_baseline.CLASSIFIERS])  # a forest takes seconds: make test runs it
 def test_participant_normalisation_recovers_what_people_differences_hide(classifier):
     windows = _window_set()
     table = features.window_set_features(windows)

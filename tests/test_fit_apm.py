@@ -13,52 +13,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from fixtures import FAST, FAST_RUN, MODALITIES, make_dataset, make_windows
 
 from mocas_tools import artifacts
-from mocas_tools.windows import LABELS, ModalityShape, read_windows, write_windows
-
-MODALITIES = {"eeg": ModalityShape(5, 32, 32.0, ["AF3", "T7", "Pz", "T8", "AF4"]),
-              "gsr": ModalityShape(1, 4, 4.0, ["gsr"]),
-              "hr": ModalityShape(1, 1, 1.0, ["hr"])}
-
-
-def make_windows(participants: int = 6, trials: int = 3, windows_per_trial: int = 12,
-                 seed: int = 0) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
-    rng = np.random.default_rng(seed)
-    rows = []
-    for p in range(participants):
-        for trial in range(1, trials + 1):
-            level = (trial - 1 + p) % 3
-            for window in range(windows_per_trial):
-                rows.append({"participant": f"P{p + 1:02d}", "trial": trial, "window": window,
-                             "t_start_ns": window * 10**9, "cameras": level + 2,
-                             "robot_speed": 200, "label": level,
-                             "isa": float(level - 1), "score": 10.0})
-    meta = pd.DataFrame(rows)
-    n = len(meta)
-    level = meta["label"].to_numpy()
-    person = meta["participant"].str[1:].astype(int).to_numpy()
-    offset = rng.normal(size=participants + 1)[person]
-    t = np.arange(32) / 32.0
-    alpha = (2.0 - 0.8 * level)[:, None, None] * np.sin(2 * np.pi * 10 * t + rng.uniform(0, 6, (n, 5, 1)))
-    arrays = {
-        "eeg": (4000 + 50 * offset[:, None, None] + alpha + rng.normal(0, 1.0, (n, 5, 32))),
-        "gsr": (2.0 + 0.5 * level + 0.3 * offset)[:, None, None] + rng.normal(0, 0.3, (n, 1, 4)),
-        "hr": (70 + 5 * level + 3 * offset)[:, None, None] + rng.normal(0, 3, (n, 1, 1)),
-    }
-    return meta, {name: array.astype(np.float32) for name, array in arrays.items()}
-
-
-def make_dataset(root, seed: int = 0, **sizes):
-    meta, arrays = make_windows(seed=seed, **sizes)
-    art = artifacts.plan(root / "datasets", "test", "prepare", 1, {"seed": seed, **sizes})
-
-    def fill(writer):
-        write_windows(writer.folder, meta, arrays, MODALITIES)
-        writer.info.update({"modalities": {n: s.to_json() for n, s in MODALITIES.items()},
-                            "labels": list(LABELS), "windows_kept": len(meta)})
-
-    return artifacts.build(art, fill)
+from mocas_tools.windows import read_windows
 
 
 @pytest.fixture(scope="module")
@@ -337,10 +295,6 @@ def test_baseline_features_and_predictions():
 
 # --- the command, end to end ---------------------------------------------------------------
 
-# One process: spawning fold workers costs more than these tiny folds.
-FAST_RUN = ["--folds", "3", "--max-epochs", "2", "--batch-size", "16", "--jobs", "1"]
-FAST = [*FAST_RUN, "--husformer.width", "10", "--husformer.layers", "1"]
-
 
 def fit_apm(root, dataset, *options, capsys=None, quiet=True, run=FAST):
     from awac.cli import main
@@ -594,6 +548,7 @@ def test_bad_input_is_one_line_and_leaves_no_artifact(dataset, tmp_path, capsys)
     assert not (root / "checkpoints").exists() or not any((root / "checkpoints").rglob("manifest.json"))
 
 
+@pytest.mark.slow
 def test_participant_normalisation_through_fit_apm_and_the_predictor(dataset, tmp_path, capsys):
     import husformer
     from mocas_tools.errors import InputError

@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from fixtures import FAST, make_dataset
 
 from mocas_tools import artifacts
-from test_fit_apm import FAST, make_dataset
 
 
 def _fit(dataset: Path, root: Path, *options: str) -> subprocess.CompletedProcess:

@@ -22,7 +22,7 @@ from formats_fixtures import (BIDS_ACQ_NS, BIDS_START_TIME, EDF_ANNOTATIONS, EDF
                               EEG_OFFSET, NS, OPENBCI_START_NS, XDF_T0, XdfStream, edf_signals,
                               lab_xdf_streams, write_bids_physio, write_edf, write_openbci_txt,
                               write_xdf)
-from test_inspect import by_name, inspect_json
+from fixtures import by_name, inspect_json
 
 from awac.cli import main
 from mocas_tools.errors import InputError

@@ -25,13 +25,13 @@ import numpy as np
 import pytest
 
 from exports_fixtures import write_e4_export, write_emotivpro_csv, zip_e4_export
+from fixtures import PEAK_RSS_BYTES, READ_AND_REPORT, run_child
 from mocas_tools import limits
 from mocas_tools.errors import ArtifactError, InputError
 from mocas_tools.ros2_cdr import FLOAT32, MSG_DEFINITIONS, float32_encode
 from mocas_tools.sources import read_recording
 
 REPO = Path(__file__).resolve().parents[1]
-PEAK_RSS_BYTES = 500 * 2**20
 
 
 # ---------------------------------------------------------------- generators
@@ -138,43 +138,6 @@ def db3(path: Path, topics=((1, "/sensor/value", FLOAT32, "cdr"),), messages=Non
     return path
 
 
-def run_child(code: str, timeout: float = 60) -> tuple[str, int]:
-    """Run ``code`` in a fresh interpreter; (its last stdout line, its peak RSS)."""
-    # VmHWM, not getrusage's ru_maxrss: Linux carries ru_maxrss across fork and
-    # exec, so a child of a large pytest process would report the parent's peak.
-    script = code + textwrap.dedent("""
-        with open("/proc/self/status") as status:
-            print(next(int(line.split()[1]) * 1024 for line in status
-                       if line.startswith("VmHWM:")))
-    """)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")]),
-           "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=timeout, env=env, cwd=REPO)
-    assert done.returncode == 0, done.stderr[-2000:]
-    lines = done.stdout.strip().splitlines()
-    return lines[-2], int(lines[-1])
-
-
-READ_AND_REPORT = """
-from mocas_tools.errors import InputError
-from mocas_tools.inspect import inspect_paths
-from mocas_tools.sources import read_recording
-from mocas_tools.spec import load_spec
-try:
-    if {reader!r} == "inspect":
-        # inspect describes a damaged file (a note) and refuses an unreadable one
-        (entry,) = inspect_paths([{path!r}], load_spec("mocas")).recordings
-        print("InputError:" if entry.get("error") else "note:",
-              entry.get("error") or " ".join(entry.get("notes", [])))
-    else:
-        read_recording({path!r})
-        print("READ")
-except InputError as err:
-    print("InputError:", " ".join(str(err).split()))
-"""
-
-
 # ---------------------------------------------------------------- bounded decompression
 
 BOMBS = {
@@ -204,8 +167,15 @@ def _declared(path: Path, size: int) -> Path:
     return path
 
 
-@pytest.mark.parametrize("reader", ["read", "inspect"])
-@pytest.mark.parametrize("case", list(BOMBS))
+# Each case is a fresh interpreter, seconds apiece (make test runs them all);
+# three chunk refusals stay in make test-fast, by each reader.
+FAST_BOMBS = (("lz4 chunk declaring 3 GB", "read"), ("zstd chunk declaring 1 TB", "inspect"),
+              ("lz4 chunk holding more than it declares", "read"))
+
+
+@pytest.mark.parametrize("case, reader", [
+    pytest.param(case, reader, marks=[] if (case, reader) in FAST_BOMBS else [pytest.mark.slow])
+    for case in BOMBS for reader in ("read", "inspect")])
 def test_a_bomb_is_refused_in_one_line_within_the_memory_bound(tmp_path, case, reader):
     make, message = BOMBS[case]
     path = make(tmp_path)
@@ -260,6 +230,7 @@ except InputError as err:
     assert len(line) < 400 and peak < PEAK_RSS_BYTES
 
 
+@pytest.mark.slow
 def test_a_bag_listing_300000_files_is_refused_at_once(tmp_path):
     names = "[" + ",".join(f"b_{i}.mcap" for i in range(300_000)) + "]"
     folder = rosbag2_metadata(tmp_path / "bag", "relative_file_paths", names)
@@ -375,6 +346,7 @@ def test_a_nul_byte_in_a_recording_cell_is_refused(tmp_path):
         recording_parts("bags/P01\x00.mcap")
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_could_not_write_and_leaves_nothing(tmp_path):
     from fixtures import make_tiny_cohort
 
@@ -537,6 +509,7 @@ def test_a_listed_file_that_links_outside_the_artifact_is_refused(tmp_path):
         artifacts.verify(folder)
 
 
+@pytest.mark.slow
 def test_a_shipped_onnx_graph_that_disagrees_with_its_weights_is_refused(tmp_path):
     import shutil
 

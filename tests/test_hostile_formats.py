@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fixtures import PEAK_RSS_BYTES, READ_AND_REPORT, run_child
 
 from formats_fixtures import (chunk, edf_signals, varlen, write_bids_physio, write_edf,
                               write_openbci_txt)
@@ -21,7 +22,6 @@ from mocas_tools.decode import TopicPayloads, decode_topic
 from mocas_tools.errors import InputError
 from mocas_tools.ros2_definitions import definition_text
 from mocas_tools.sources import read_recording
-from test_hostile import PEAK_RSS_BYTES, READ_AND_REPORT, run_child
 
 # ---------------------------------------------------------------- CDR lengths
 
@@ -215,7 +215,13 @@ HOSTILE_XDF = {
 }
 
 
-@pytest.mark.parametrize("case", list(HOSTILE_XDF))
+# Each case is a fresh interpreter, seconds apiece: two stay in make test-fast.
+FAST_XDF = ("a string sample declaring 2^40 bytes", "a variable-length integer of 3 bytes")
+
+
+@pytest.mark.parametrize("case", [
+    case if case in FAST_XDF else pytest.param(case, marks=pytest.mark.slow)
+    for case in HOSTILE_XDF])
 def test_a_hostile_xdf_is_one_input_error_within_the_memory_bound(tmp_path, case):
     make, message = HOSTILE_XDF[case]
     path = make(tmp_path)
@@ -369,6 +375,7 @@ def write_gzip(path: Path, data: bytes) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_a_bids_physio_gzip_bomb_is_refused_within_the_memory_bound(tmp_path):
     path = _bids(tmp_path, physio_bomb=300 * 2**20)
     assert path.stat().st_size < 2**20
@@ -479,7 +486,8 @@ def _link_loop(download: Path, tmp: Path) -> None:
 
 @pytest.mark.parametrize("damage, link", [(_link_file_out, f"{SESSION}/BVP.csv"),
                                           (_link_folder_out, SESSION),
-                                          (_link_loop, f"{SESSION}/BVP.csv")])
+                                          pytest.param(_link_loop, f"{SESSION}/BVP.csv",
+                                                       marks=pytest.mark.slow)])
 def test_a_symbolic_link_out_of_the_download_is_not_followed(tmp_path, damage, link):
     from mocas_tools.public import convert
 
@@ -492,6 +500,7 @@ def test_a_symbolic_link_out_of_the_download_is_not_followed(tmp_path, damage, l
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_tags_csv_of_5000_presses_leaves_out_its_session_and_says_so(tmp_path):
     from mocas_tools.public import convert
 

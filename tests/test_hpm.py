@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 from scipy.stats import norm
+from fixtures import TRUE_MU, TRUE_SIGMA, TRUE_SUBJECTIVE_PER_CAMERA, fake_upstream, synthetic_trials
 
 import awac.cli
 from hpm_fit import HumanPerformanceModel, SourceModel, fit_hpm
@@ -20,7 +19,7 @@ from hpm_fit.estimate import fit_hpm_detailed
 from hpm_fit.fit import fit_gaussian, gaussian, trapezoid_area
 from hpm_fit.points import objective_cwl_per_trial, trial_points
 from hpm_fit.slopes import cwl_per_camera
-from mocas_tools.artifacts import build, plan, verify
+from mocas_tools.artifacts import verify
 from mocas_tools.errors import InputError
 
 FIXTURE = Path(__file__).parent / "data" / "hpm_fixture.json"
@@ -28,33 +27,6 @@ FIXTURE = Path(__file__).parent / "data" / "hpm_fixture.json"
 # tiny --seed 1, prepare, fit-apm --folds 3 --max-epochs 2): the pilot whose
 # objective fit used to be a 8.6e11 peak in a gap of the data (issue 12).
 PILOT = Path(__file__).parent / "data" / "hpm_pilot_trials.csv"
-
-# The known model the synthetic trials below are drawn from. The latent CWL is
-# on the ISA scale, so the subjective source sees it directly and the
-# objective source (the APM's 0..2 level) sees (latent + 2) / 2.
-TRUE_MU, TRUE_SIGMA = 0.4, 1.1
-TRUE_SUBJECTIVE_PER_CAMERA = 0.8
-CAMERAS_PER_TRIAL = (1, 2, 3, 4, 5, 1, 3, 5, 3)
-
-
-def synthetic_trials(seed: int, participants: int = 10, score_noise: float = 0.05):
-    """Trials whose score follows the known Gaussian of the latent CWL, with a
-    per-participant CWL offset and score scale (which normalisation removes)."""
-    rng = np.random.default_rng(seed)
-    trials, objective = [], []
-    for index in range(participants):
-        name = f"P{index + 1:02d}"
-        offset = rng.normal(0.0, 0.3)
-        scale = rng.uniform(20, 60)
-        for trial, cameras in enumerate(CAMERAS_PER_TRIAL, start=1):
-            latent = offset + TRUE_SUBJECTIVE_PER_CAMERA * (cameras - 3) + rng.normal(0.0, 0.2)
-            latent = float(np.clip(latent, -2.0, 2.0))   # an ISA rating is on its scale, -2..2
-            performance = gaussian(latent, TRUE_MU, TRUE_SIGMA, 2.0)
-            score = scale * performance * (1.0 + rng.normal(0.0, score_noise))
-            trials.append({"participant": name, "trial": trial, "cameras": cameras,
-                           "robot_speed": 100, "isa": latent, "score": score})
-            objective.append({"participant": name, "trial": trial, "objective_cwl": (latent + 2) / 2})
-    return pd.DataFrame(trials), pd.DataFrame(objective)
 
 
 def simple_model(**changes) -> HumanPerformanceModel:
@@ -290,6 +262,7 @@ def test_refuse_degenerate_is_one_line_unless_allowed():
     assert refuse_degenerate(simple_model(), "--hpm x") == {}
 
 
+@pytest.mark.slow
 def test_the_bootstrap_leaves_degenerate_resamples_out_of_the_intervals():
     trials, objective = pilot_trials()
     detailed = fit_hpm_detailed(trials, objective, n_bootstrap=40, seed=0)
@@ -446,6 +419,7 @@ def test_fit_hpm_recovers_the_known_model_within_its_intervals(seed):
     json.dumps(hpm, allow_nan=False)   # hpm.json must be strict JSON
 
 
+@pytest.mark.slow
 def test_fit_hpm_is_deterministic_for_a_seed():
     trials, objective = synthetic_trials(7, participants=6)
     first = fit_hpm(trials, objective, n_bootstrap=20, seed=3)
@@ -497,29 +471,6 @@ def test_fit_hpm_rejects_all_equal_performance_and_constant_cwl():
 # --- the CLI stage ----------------------------------------------------------------------------
 
 
-def _fake_upstream(root: Path, trials: pd.DataFrame, objective: pd.DataFrame, expected_cwl_nan=False):
-    """A tiny prepare artifact (trials.parquet) and fit-apm artifact (oof.parquet)."""
-    def fill_dataset(writer):
-        pq.write_table(pa.Table.from_pandas(trials, preserve_index=False), writer.folder / "trials.parquet")
-
-    windows = objective.loc[objective.index.repeat(2)].reset_index(drop=True)
-    windows["window"] = np.tile([0, 1], len(objective))
-    # two windows whose mean is the trial's objective CWL
-    windows["expected_cwl"] = windows["objective_cwl"] + np.tile([-0.05, 0.05], len(objective))
-    if expected_cwl_nan:
-        windows.loc[1, "expected_cwl"] = np.nan
-    windows["label"], windows["fold"] = 1, 0
-    oof = windows.drop(columns="objective_cwl")
-
-    def fill_apm(writer):
-        pq.write_table(pa.Table.from_pandas(oof, preserve_index=False), writer.folder / "oof.parquet")
-
-    dataset = build(plan(root / "datasets", "tiny", "prepare", 1, {"n": len(trials)}), fill_dataset)
-    apm = build(plan(root / "checkpoints" / "apm", "tiny", "fit-apm", 1, {"nan": expected_cwl_nan},
-                     {"dataset": verify(dataset)["fingerprint"]}), fill_apm)
-    return dataset, apm
-
-
 @pytest.fixture
 def cli(monkeypatch):
     # Only this stage's command, so the test does not depend on other stages'
@@ -531,7 +482,7 @@ def cli(monkeypatch):
 @pytest.mark.slow
 def test_cli_writes_hpm_json_and_figure_and_reuses_them(tmp_path, cli, capsys):
     trials, objective = synthetic_trials(4, participants=6)
-    dataset, apm = _fake_upstream(tmp_path, trials, objective)
+    dataset, apm = fake_upstream(tmp_path, trials, objective)
     argv = ["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), "--root", str(tmp_path),
             "--bootstrap", "20", "--quiet"]
     assert cli(argv) == 0
@@ -561,7 +512,7 @@ def test_cli_writes_hpm_json_and_figure_and_reuses_them(tmp_path, cli, capsys):
 @pytest.mark.slow
 def test_cli_summary_shows_each_sources_fit_and_flags_from_the_artifact(tmp_path, cli, capsys):
     trials, objective = synthetic_trials(4, participants=6)
-    dataset, apm = _fake_upstream(tmp_path, trials, objective)
+    dataset, apm = fake_upstream(tmp_path, trials, objective)
     argv = ["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), "--root", str(tmp_path),
             "--bootstrap", "20"]
     assert cli(argv) == 0
@@ -602,7 +553,7 @@ def test_cli_bad_input_is_one_line_and_leaves_no_artifact(tmp_path, cli, capsys,
         trials, objective = trials.iloc[:4], objective.iloc[:4]
     if problem == "equal_scores":
         trials["score"] = 12.0
-    dataset, apm = _fake_upstream(tmp_path, trials, objective, expected_cwl_nan=problem == "nan_window")
+    dataset, apm = fake_upstream(tmp_path, trials, objective, expected_cwl_nan=problem == "nan_window")
     if problem == "wrong_stage":
         apm = dataset
     code = cli(["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), "--root", str(tmp_path),
@@ -691,7 +642,7 @@ def _fit_hpm_cli(main, capsys, root: Path, dataset, apm, *options) -> tuple[int,
 @pytest.mark.slow
 def test_objective_only_hpm_without_isa_fits_trains_and_runs_the_study(tmp_path, pipeline, capsys):
     trials, objective = synthetic_trials(4, participants=6)
-    dataset, apm = _fake_upstream(tmp_path, trials.drop(columns="isa"), objective)
+    dataset, apm = fake_upstream(tmp_path, trials.drop(columns="isa"), objective)
     code, hpm_path, err = _fit_hpm_cli(pipeline, capsys, tmp_path, dataset, apm, "--alpha", "1", "--beta", "0")
     assert code == 0, err
     document = json.loads((hpm_path / "hpm.json").read_text())
@@ -725,7 +676,7 @@ def test_objective_only_hpm_without_isa_fits_trains_and_runs_the_study(tmp_path,
 
 def test_subjective_only_hpm_needs_no_apm(tmp_path, pipeline, capsys):
     trials, objective = synthetic_trials(4, participants=6)
-    dataset, _ = _fake_upstream(tmp_path, trials, objective)
+    dataset, _ = fake_upstream(tmp_path, trials, objective)
     code, _, err = _fit_hpm_cli(pipeline, capsys, tmp_path, dataset, None)
     assert code == 2 and "--apm: needed for the objective source" in err and len(err.strip().splitlines()) == 1
     assert "from the subjective source alone (ISA rating)" in err
@@ -757,7 +708,7 @@ def test_one_source_study_controller_keeps_the_allocation_when_only_the_absent_s
 @pytest.mark.slow
 def test_a_degenerate_pilot_hpm_is_flagged_and_refused_unless_allowed(tmp_path, pipeline, capsys):
     trials, objective = pilot_trials()
-    dataset, apm = _fake_upstream(tmp_path, trials, objective)
+    dataset, apm = fake_upstream(tmp_path, trials, objective)
     code, hpm_path, err = _fit_hpm_cli(pipeline, capsys, tmp_path, dataset, apm)
     assert code == 0, err
     text = " ".join(err.split())

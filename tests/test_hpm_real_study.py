@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_hpm import _fake_upstream, synthetic_trials
+from fixtures import fake_upstream, synthetic_trials
 
 import awac.cli
 from hpm_fit import HumanPerformanceModel
@@ -28,6 +28,7 @@ def cli(monkeypatch):
     return awac.cli.main
 
 
+@pytest.mark.slow
 def test_without_cameras_the_unit_rule_fits_the_same_gaussians_and_records_the_slope_as_assumed():
     trials, objective = synthetic_trials(5, participants=8)
     with_cameras = fit_hpm_detailed(trials, objective, slope_rule="unit", n_bootstrap=30, seed=2)
@@ -124,12 +125,13 @@ def _run(cli, capsys, argv) -> tuple[int, Path | None, str]:
     return code, Path(captured.out.strip().splitlines()[-1]) if code == 0 else None, captured.err
 
 
+@pytest.mark.slow
 def test_cli_on_a_study_without_cameras_with_a_response_time(tmp_path, cli, capsys):
     trials, objective = synthetic_trials(8, participants=6)
     trials = trials.drop(columns=["cameras", "isa"]).assign(rt_ms=1000.0 / trials["score"])
     trials, objective = with_baseline_trials(trials, objective)
     trials.loc[trials["score"].isna(), "rt_ms"] = np.nan
-    dataset, apm = _fake_upstream(tmp_path, trials, objective)
+    dataset, apm = fake_upstream(tmp_path, trials, objective)
     base = ["fit-hpm", "--dataset", str(dataset), "--apm", str(apm), "--root", str(tmp_path),
             "--alpha", "1", "--beta", "0", "--bootstrap", "20"]
 

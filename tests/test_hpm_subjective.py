@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 import pytest
-from test_hpm import _fake_upstream, synthetic_trials
+from fixtures import fake_upstream, synthetic_trials
 
 import awac.cli
 from hpm_fit.estimate import fit_hpm
@@ -101,10 +101,11 @@ def _fit(cli, capsys, root, dataset, apm, *options) -> Path:
     return Path(capsys.readouterr().out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_cli_scales_fingerprints_and_manifest(tmp_path, cli, capsys):
     trials, objective = synthetic_trials(4, participants=6)
     both = with_tlx(trials).assign(isa=trials["isa"])
-    dataset, apm = _fake_upstream(tmp_path, both, objective)
+    dataset, apm = fake_upstream(tmp_path, both, objective)
     default = _fit(cli, capsys, tmp_path, dataset, apm)
     assert _fit(cli, capsys, tmp_path, dataset, apm, "--subjective", "isa") == default
     assert "subjective_scale" not in verify(default, "fit-hpm")["info"]

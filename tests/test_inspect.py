@@ -6,7 +6,6 @@ recordings folder says which rows point where and what each lacks;
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pandas as pd
@@ -15,7 +14,8 @@ from exports_fixtures import E4_START_S, NS, write_e4_export, write_emotivpro_cs
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from test_prepare_bags import T0, signal_topics, write_folder, write_mcap
+from bag_fixtures import T0, signal_topics, write_folder, write_mcap
+from fixtures import by_name, inspect_json
 
 from awac.cli import main
 from mocas_tools.errors import InputError
@@ -24,17 +24,6 @@ from mocas_tools.sources import TopicInfo
 from mocas_tools.spec import load_spec
 
 MOCAS = load_spec("mocas")
-
-
-def inspect_json(capsys, *paths, options=()):
-    capsys.readouterr()
-    code = main(["inspect", *map(str, paths), "--json", *options])
-    captured = capsys.readouterr()
-    return code, json.loads(captured.out), captured.err
-
-
-def by_name(entry):
-    return {topic["name"]: topic for topic in entry["topics"]}
 
 
 def rosbags_truth(bag):

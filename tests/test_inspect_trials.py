@@ -9,8 +9,8 @@ from __future__ import annotations
 import json
 
 import pandas as pd
-from test_prepare_bags import NS, write_folder, write_spec
-from test_trial_times import local_log
+from bag_fixtures import NS, write_folder, write_spec
+from fixtures import local_log
 
 from awac.cli import main
 from mocas_tools.inspect import SHOWN_PROBLEMS

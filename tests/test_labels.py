@@ -1,6 +1,6 @@
 """Any ordered label set: the label rules of mocas_tools.labels on trials
 tables, and prepare with a label column, thresholds and quantiles (the bags
-are written by the mcap library, tests/test_prepare_bags.py)."""
+are written by the mcap library, tests/bag_fixtures.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_prepare_bags import TEST_RATE, write_folder, write_spec
+from bag_fixtures import TEST_RATE, write_folder, write_spec
+from sklearn.metrics import balanced_accuracy_score, roc_auc_score
 
 from awac.cli import main
 from mocas_tools.errors import InputError
@@ -223,11 +224,19 @@ def check_classes_throughout(dataset, apm, hpm, classes):
         assert list(metrics[model]["pooled"]["per_class"]) == list(classes)
         matrix = np.asarray(metrics[model]["confusion_matrix"])
         assert matrix.shape == (count, count) and matrix.sum() == metrics["windows"]
-    assert 0.0 <= metrics["auroc"]["mean"] <= 1.0
-    assert 0.0 <= metrics["balanced_accuracy"]["mean"] <= 1.0
     fold = json.loads((apm / "fold_0" / "metrics.json").read_text())
     assert list(fold["husformer"]["per_class"]) == list(classes)
     oof = pd.read_parquet(apm / "oof.parquet")
+    # Each fold's balanced accuracy is scikit-learn's on that fold's out-of-fold
+    # windows (and with two classes, its AUROC that of the second class's probability).
+    folds = [rows for _, rows in oof.groupby("fold", sort=True)]
+    np.testing.assert_allclose(
+        metrics["balanced_accuracy"]["per_fold"],
+        [balanced_accuracy_score(rows["label"], rows["pred"]) for rows in folds])
+    if count == 2 and "auroc" in metrics:
+        np.testing.assert_allclose(
+            metrics["auroc"]["per_fold"],
+            [roc_auc_score(rows["label"], rows[f"prob_{classes[1]}"]) for rows in folds])
     probability = [f"prob_{name}" for name in classes]
     assert list(oof.columns) == ["participant", "trial", "window", "label", "fold", *probability,
                                  "pred", "expected_cwl"]
@@ -334,6 +343,7 @@ def test_a_windowed_csv_takes_no_label_options(tmp_path, capsys):
     assert "whose rows carry their own label" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_onnx_graph_names_its_classes_and_gives_one_column_each(tmp_path):
     from husformer.configs import HusformerConfig
     from husformer.export import export_onnx, onnx_labels

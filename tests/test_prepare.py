@@ -10,7 +10,8 @@ import numpy as np
 import pandas as pd
 import pyarrow.dataset as pads
 import pytest
-from test_prepare_bags import NS, T0, TEST_RATE, TEST_SPEC, write_folder, write_mcap, write_spec
+from bag_fixtures import NS, T0, TEST_RATE, TEST_SPEC, write_folder, write_mcap, write_spec
+from fixtures import assert_no_artifact
 
 from mocas_tools.errors import InputError
 from mocas_tools.prepare import PrepareOptions, prepare
@@ -22,11 +23,6 @@ def run(folder, root, spec_text=TEST_SPEC, workers=1, force=False, **options):
     spec = load_spec(write_spec(folder, spec_text))
     return prepare(folder, spec, PrepareOptions(rate_hz=TEST_RATE, **options), root,
                    workers=workers, force=force)
-
-
-def assert_no_artifact(root):
-    datasets = root / "datasets"
-    assert not datasets.exists() or list(datasets.iterdir()) == []
 
 
 def fails(folder, root, pattern, **kwargs):

@@ -283,7 +283,7 @@ def test_spec_errors(tmp_path):
 # check: the same samples written as a CSV and as an MCAP bag give identical
 # windows.
 
-from test_prepare_bags import NS, T0, TRIAL_ROW, write_mcap  # noqa: E402
+from bag_fixtures import NS, T0, TRIAL_ROW, write_mcap  # noqa: E402
 
 from mocas_tools.prepare import PrepareOptions, prepare  # noqa: E402
 

@@ -17,7 +17,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from rosbag2_fixtures import bag_messages, write_rosbag2
-from test_prepare_bags import (
+from bag_fixtures import (
     NS,
     T0,
     TEST_RATE,
@@ -129,7 +129,7 @@ def unchunked_with_crcs(path):
     topics = signal_topics(T0, 2)
     write_mcap(path, topics)  # for the schemas and payloads
     messages = bag_messages(path)
-    from test_prepare_bags import MSGDEFS
+    from bag_fixtures import MSGDEFS
 
     with open(path, "wb") as handle:
         writer = McapWriter(handle, use_chunking=False, enable_data_crcs=True)

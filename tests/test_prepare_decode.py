@@ -9,7 +9,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2._dynamic import generate_dynamic
 from mcap_ros2.decoder import DecoderFactory
-from test_prepare_bags import MSGDEFS, T0, write_mcap
+from bag_fixtures import MSGDEFS, T0, write_mcap
 
 from mocas_tools.decode import DecodeError, TopicPayloads, decode_topic
 from mocas_tools.sources.mcap_source import read_mcap

@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 from exports_fixtures import (E4_START_S, EMOTIV_START_S, NS, write_e4_export,
                               write_emotivpro_csv, zip_e4_export)
-from test_prepare_bags import write_mcap
+from bag_fixtures import write_mcap
 
 from mocas_tools.errors import InputError
 from mocas_tools.prepare import PrepareOptions, prepare

@@ -275,7 +275,7 @@ def test_inspect_fields_lists_paths_indices_types_and_first_values(humble_bag, c
 
 @pytest.mark.parametrize("fmt", ["mcap", "db3"])
 def test_fields_of_the_fast_decoded_types_are_their_elements(tmp_path, fmt):
-    from test_prepare_bags import TEST_SPEC, write_folder
+    from bag_fixtures import TEST_SPEC, write_folder
 
     folder = write_folder(tmp_path / "rec", participants=("P01",), trials=(1,), fmt=fmt)
     by_index = tmp_path / "index.toml"

@@ -14,7 +14,7 @@ import pytest
 import yaml
 from fixtures import make_tiny_cohort
 from rosbag2_fixtures import bag_messages, write_rosbag2
-from test_prepare_bags import NS, T0, TEST_RATE, TEST_SPEC, signal_topics, write_folder, write_mcap
+from bag_fixtures import NS, T0, TEST_RATE, TEST_SPEC, signal_topics, write_folder, write_mcap
 
 from mocas_tools.errors import InputError
 from mocas_tools.prepare import PrepareOptions, prepare

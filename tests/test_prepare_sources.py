@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
-from test_prepare_bags import NS, T0, mcap_to_db3, signal_topics, write_mcap
+from bag_fixtures import NS, T0, mcap_to_db3, signal_topics, write_mcap
 
 from mocas_tools.decode import decode_topic
 from mocas_tools.errors import InputError
@@ -74,7 +74,7 @@ MCAP_LAYOUTS = {
 def write_layout(path, topics, order="time", **writer_options):
     """The topics' messages in one MCAP layout (mcap's Writer), each topic in its own order."""
     from mcap_ros2._dynamic import serialize_dynamic
-    from test_prepare_bags import MSGDEFS, message_for
+    from bag_fixtures import MSGDEFS, message_for
 
     events = [(topic, type_name, int(time), value) for topic, (type_name, times, values)
               in topics.items() for time, value in zip(times, values)]

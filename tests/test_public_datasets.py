@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -38,16 +39,29 @@ def ns(moment: datetime) -> int:
     return int(moment.timestamp()) * 10**9
 
 
+@pytest.fixture(scope="module")
+def _wearable_once(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("wearable") / "download"
+    return folder, make.write_wearable_stress(folder)
+
+
+@pytest.fixture(scope="module")
+def _cogwear_once(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cogwear") / "cogwear-download"
+    return folder, make.write_cogwear(folder)
+
+
+# Written once per module, copied for each test (some tests edit their download).
 @pytest.fixture
-def wearable(tmp_path):
-    truth = make.write_wearable_stress(tmp_path / "download")
-    return tmp_path / "download", truth
+def wearable(_wearable_once, tmp_path):
+    folder, truth = _wearable_once
+    return Path(shutil.copytree(folder, tmp_path / "download", symlinks=True)), truth
 
 
 @pytest.fixture
-def cogwear(tmp_path):
-    truth = make.write_cogwear(tmp_path / "cogwear-download")
-    return tmp_path / "cogwear-download", truth
+def cogwear(_cogwear_once, tmp_path):
+    folder, truth = _cogwear_once
+    return Path(shutil.copytree(folder, tmp_path / "cogwear-download", symlinks=True)), truth
 
 
 # ---------------------------------------------------------------- the E4 variant
@@ -217,6 +231,7 @@ def test_the_download_is_found_from_its_root_a_parent_or_a_folder_inside(wearabl
     assert len(trials) == 30 and trials.stress_score.notna().all()
 
 
+@pytest.mark.slow
 def test_wearable_stress_converts_and_prepares_end_to_end(wearable, tmp_path):
     download, _ = wearable
     out, _ = convert("wearable-stress", download, tmp_path / "out")
@@ -263,6 +278,7 @@ def test_cogwear_trials_are_its_phase_folders_with_stroop_scores(cogwear, tmp_pa
                                              & (trials.session == "post")].iloc[1]
 
 
+@pytest.mark.slow
 def test_cogwear_converts_and_prepares_end_to_end(cogwear, tmp_path):
     download, _ = cogwear
     out, _ = convert("cogwear", download, tmp_path / "out")

@@ -99,6 +99,7 @@ def test_rm_anova_matches_a_hand_computation(seed):
         assert closed_form[name] == pytest.approx(getattr(ours, name), rel=1e-10), name
 
 
+@pytest.mark.slow
 def test_pairwise_tests_are_paired_t_of_earlier_minus_later_with_bonferroni():
     wide = paper_data.load_table("table_s3")
     pairs = stats.pairwise_paired_tests(wide)
@@ -112,6 +113,7 @@ def test_pairwise_tests_are_paired_t_of_earlier_minus_later_with_bonferroni():
         assert row.df == 15
 
 
+@pytest.mark.slow
 def test_p_value_trend_takes_the_first_n_subjects():
     wide = paper_data.load_table("table_s1")
     trend = stats.p_value_trend(wide)
@@ -165,6 +167,7 @@ def test_matching_is_at_the_printed_rounding():
     assert compare.round_half_up(0.01545, 4) == compare.round_half_up(0.0155, 4)
 
 
+@pytest.mark.slow
 def test_every_printed_s2_s4_posthoc_statistic_matches_or_is_explained(entries):
     printed = [key for key in paper_numbers.PAPER_NUMBERS
                if key.split(".")[0] in ("table_s2", "table_s4", "posthoc", "a_vs_b", "friendship")]
@@ -177,6 +180,7 @@ def test_every_printed_s2_s4_posthoc_statistic_matches_or_is_explained(entries):
     assert unexplained == []
 
 
+@pytest.mark.slow
 def test_the_identified_computations_are_the_ones_the_paper_ran(entries):
     # Post-hoc: the paper prints the uncorrected p, not the Bonferroni one.
     for pair in ("A_F", "D_H", "A_D", "D_F", "F_H"):
@@ -194,6 +198,7 @@ def test_the_identified_computations_are_the_ones_the_paper_ran(entries):
                                        paper_numbers.PAPER_NUMBERS["friendship.F"])
 
 
+@pytest.mark.slow
 def test_a_wrong_paper_number_is_left_unexplained(results, monkeypatch):
     wrong = dict(paper_numbers.PAPER_NUMBERS)
     wrong["table_s2.F"] = PaperNumber("table_s2.F", "2.5", "made up")
@@ -204,6 +209,7 @@ def test_a_wrong_paper_number_is_left_unexplained(results, monkeypatch):
         assert entries[key].match is False and entries[key].note == "", key
 
 
+@pytest.mark.slow
 def test_findings_report_the_trend_and_bonferroni(results, entries):
     text = "\n".join(compare.findings(results, entries))
     assert "Bonferroni-corrected, 0" in text

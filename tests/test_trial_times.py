@@ -11,8 +11,8 @@ from datetime import datetime, timedelta, timezone
 import numpy as np
 import pandas as pd
 import pytest
-from test_prepare import assert_no_artifact
-from test_prepare_bags import NS, TEST_RATE, write_folder, write_spec
+from bag_fixtures import NS, TEST_RATE, write_folder, write_spec
+from fixtures import assert_no_artifact, local_log
 
 from awac.cli import main
 from mocas_tools.errors import InputError
@@ -128,17 +128,6 @@ def test_a_miss_says_how_far_off_and_names_a_whole_hour_shift():
     assert describe_miss(first, last, first + 10 * NS, first + 30 * NS) is None
     part = describe_miss(first, last, last - 5 * NS, last + 15 * NS)
     assert part.startswith("15.0 s of its 20.0 s outside the recording")
-
-
-def local_log(folder, zone: str) -> pd.DataFrame:
-    """The folder's trials.csv with its times as naive local text (pandas' tz_convert)
-    instead of start_ns/end_ns."""
-    trials = pd.read_csv(folder / "trials.csv")
-    for column in ("start", "end"):
-        times = pd.to_datetime(trials.pop(f"{column}_ns"), unit="ns", utc=True)
-        trials[column] = times.dt.tz_convert(zone).dt.strftime("%Y-%m-%d %H:%M:%S.%f")
-    trials.to_csv(folder / "trials.csv", index=False)
-    return trials
 
 
 def test_prepare_reads_local_times_as_the_ns_table_and_names_an_hour_off(tmp_path):

@@ -9,7 +9,7 @@ import re
 
 import pandas as pd
 import pytest
-from test_prepare_bags import TEST_RATE, write_folder, write_spec
+from bag_fixtures import TEST_RATE, write_folder, write_spec
 
 from awac.cli import main
 from mocas_tools.errors import InputError

@@ -419,7 +419,7 @@ def test_a_name_that_is_also_a_folder_here_is_refused(chain, tmp_path, monkeypat
 @pytest.fixture(scope="module")
 def bad(chain):
     """Bad inputs made from the chain's good ones."""
-    from test_fit_apm import MODALITIES, make_windows
+    from fixtures import MODALITIES, make_windows
 
     from mocas_tools.windows import LABELS, write_windows
 
