@@ -430,6 +430,7 @@ def test_default_training_reaches_99_percent_of_the_oracle(team, tmp_path):
     assert document["ppo_beats_random"]
 
 
+@pytest.mark.slow
 def test_two_runs_of_a_seed_write_the_same_bytes_but_the_manifest(tmp_path):
     """Every file of a train-allocator artifact but its manifest (created,
     host, the seconds of the curve) is the same on a rerun: the SB3 zip leaves
@@ -456,4 +457,8 @@ def test_two_runs_of_a_seed_write_the_same_bytes_but_the_manifest(tmp_path):
     info = json.loads((first / "manifest.json").read_text())["info"]
     assert [row["timesteps"] for row in info["curve_seconds"]] == [
         int(line.split(",")[0]) for line in (first / CURVE_FILE).read_text().splitlines()[1:]]
-    assert all(row["wall_s"] >= 0 and row["cpu_s"] >= 0 for row in info["curve_seconds"])
+    # Each row's seconds are counted from the start of training: they grow row by row,
+    # up to the whole training's.
+    for key, total in (("wall_s", "train_seconds"), ("cpu_s", "train_cpu_seconds")):
+        seconds = [row[key] for row in info["curve_seconds"]]
+        assert seconds == sorted(seconds) and seconds[-1] <= info[total] + 0.01, (key, seconds)
