@@ -82,10 +82,10 @@ RAW_MOCAS_MODALITIES: tuple[dict[str, Any], ...] = (
 )
 
 # Dropout masks from 16 random bits per element: torch's CPU bernoulli_ (what
-# F.dropout uses) draws each element through a float distribution and was the
-# largest single cost of a training step here (a quarter of it at batch 64);
-# int64 words from the same generator, split into int16 and compared with a
-# threshold, give the same masks' distribution several times faster. The drop
+# F.dropout uses) draws each element through a float distribution, the largest
+# single cost of a training step (docs/husformer.md, Dropout masks); int64
+# words from the same generator, split into int16 and compared with a
+# threshold, give the same masks' distribution faster. The drop
 # rate is p rounded to a multiple of 2**-16 (0.1 -> 0.100006) and survivors
 # are scaled by the inverse of the realised keep rate, so the expectation is
 # exact; torch.manual_seed still fixes every mask.
@@ -102,8 +102,8 @@ def _keep_mask(shape: torch.Size, p: float, like: Tensor) -> Tensor:
     dropped_levels = min(round(p * _MASK_LEVELS), _MASK_LEVELS - 1)
     # Converted first, compared in place: bool tensors and bool->float casts
     # take torch's slow scalar path on CPU, int16->float and float >= are
-    # vectorised (4-5x faster for the whole mask here). float32 holds every
-    # int16 exactly (bf16/fp16 would round values near the threshold).
+    # vectorised. float32 holds every int16 exactly (bf16/fp16 would round
+    # values near the threshold).
     keep = bits.to(torch.float32).ge_(dropped_levels - _MASK_LEVELS // 2)
     keep = keep.mul_(_MASK_LEVELS / (_MASK_LEVELS - dropped_levels))
     return keep if like.dtype == torch.float32 else keep.to(like.dtype)

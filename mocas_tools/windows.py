@@ -124,7 +124,8 @@ def write_windows(folder: Path, meta: pd.DataFrame, arrays: Mapping[str, np.ndar
         target = root / f"participant={participant}"
         target.mkdir(parents=True, exist_ok=True)
         # Dictionary encoding only for the metadata columns: on the float
-        # signal columns it finds no repeats and makes writing ~7x slower.
+        # signal columns it finds no repeats and only slows writing down
+        # (docs/prepare.md, Speed).
         pq.write_table(pa.table(columns), target / "part-0.parquet", compression="zstd",
                        use_dictionary=[c for c in columns if c not in modalities])
 

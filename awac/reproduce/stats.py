@@ -256,7 +256,7 @@ def rm_anova_sums(scores: np.ndarray) -> dict[str, float]:
 
     The same numbers as :func:`rm_anova` (the tests check it), written out in
     numpy because :func:`rounding_range` evaluates it ~130 times per
-    statistic, where a pingouin call each would cost 100x more.
+    statistic, where a pingouin call each would cost far more (docs/study.md).
     """
     n_subjects, n_conditions = scores.shape
     grand = scores.mean()
