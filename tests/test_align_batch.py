@@ -145,6 +145,7 @@ def write_short_trials(folder, seed=5):
     return pd.DataFrame(rows)
 
 
+@pytest.mark.slow
 def test_many_short_trials_prepare_as_a_few_at_a_time(tmp_path):
     """One prepare of all 70 trials gives, window for window, what prepares of
     seven trials at a time give (the window rows, the arrays, the drop counts)."""

@@ -355,6 +355,7 @@ def test_evaluation_document(team):
 
 # --- commands ----------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
     from allocator import train as train_module
     from awac.cli import main

@@ -35,6 +35,7 @@ def random_bounds(rng: np.random.Generator) -> AllocationBounds:
 
 # --- codecs ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_codecs_round_trip_and_never_decode_an_infeasible_allocation():
     """Property-style over random bounds: every action of either codec's space
     decodes to a feasible allocation, and allocation -> action -> allocation

@@ -207,9 +207,9 @@ def test_baseline_uses_fit_apms_folds():
         assert set(oof.index[oof["fold"] == fold.index]) == set(fold.test.tolist())
 
 
-@pytest.mark.parametrize("classifier", [
-    pytest.param(name, marks=pytest.mark.slow) if name == "random_forest" else name
-    for name in feature_baseline.CLASSIFIERS])  # a forest takes seconds: make test runs it
+@pytest.mark.parametrize("classifier", [  # the tree ensembles take seconds: make test runs them
+    name if name == "logistic_regression" else pytest.param(name, marks=pytest.mark.slow)
+    for name in feature_baseline.CLASSIFIERS])
 def test_participant_normalisation_recovers_what_people_differences_hide(classifier):
     windows = _window_set()
     table = features.window_set_features(windows)

@@ -168,9 +168,8 @@ def _declared(path: Path, size: int) -> Path:
 
 
 # Each case is a fresh interpreter, seconds apiece (make test runs them all);
-# three chunk refusals stay in make test-fast, by each reader.
-FAST_BOMBS = (("lz4 chunk declaring 3 GB", "read"), ("zstd chunk declaring 1 TB", "inspect"),
-              ("lz4 chunk holding more than it declares", "read"))
+# one chunk refusal per reader stays in make test-fast.
+FAST_BOMBS = (("lz4 chunk declaring 3 GB", "read"), ("zstd chunk declaring 1 TB", "inspect"))
 
 
 @pytest.mark.parametrize("case, reader", [

@@ -215,8 +215,8 @@ HOSTILE_XDF = {
 }
 
 
-# Each case is a fresh interpreter, seconds apiece: two stay in make test-fast.
-FAST_XDF = ("a string sample declaring 2^40 bytes", "a variable-length integer of 3 bytes")
+# Each case is a fresh interpreter, seconds apiece: one stays in make test-fast.
+FAST_XDF = ("a string sample declaring 2^40 bytes",)
 
 
 @pytest.mark.parametrize("case", [

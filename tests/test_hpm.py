@@ -674,6 +674,7 @@ def test_objective_only_hpm_without_isa_fits_trains_and_runs_the_study(tmp_path,
     assert "fitted from the objective source only" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_subjective_only_hpm_needs_no_apm(tmp_path, pipeline, capsys):
     trials, objective = synthetic_trials(4, participants=6)
     dataset, _ = fake_upstream(tmp_path, trials, objective)

@@ -183,6 +183,7 @@ def _damaged(data: bytes) -> dict[str, bytes]:
     return cases
 
 
+@pytest.mark.slow
 def test_damaged_variants_are_refused_naming_the_byte(tmp_path):
     """Every variant, every damage: found at a byte (in memory: files on this
     disk cost a millisecond each); one variant per damage also on disk, refused
@@ -204,6 +205,7 @@ def test_damaged_variants_are_refused_naming_the_byte(tmp_path):
                         _refusal(read_mcap, path)), case
 
 
+@pytest.mark.slow
 def test_interrupted_variants_recover_every_message(tmp_path):
     """Cut before DataEnd (a recording stopped before its summary): refused by
     default, and with --recover every message, since every record before the cut

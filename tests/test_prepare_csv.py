@@ -368,6 +368,7 @@ def prepare_sessions(folder, root, spec_text=CSV_SPEC, **options):
     return prepare(folder, load_spec(spec_path), PrepareOptions(rate_hz=32.0, **options), root)
 
 
+@pytest.mark.slow
 def test_session_csvs_give_the_same_windows_as_the_same_samples_in_bags(tmp_path):
     folder = write_sessions(tmp_path / "csv", with_bags=True)
     from_csv = read_windows(prepare_sessions(folder, tmp_path / "r1"))

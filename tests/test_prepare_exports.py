@@ -202,6 +202,7 @@ def test_emotivpro_export_without_band_powers_has_no_pow_topic(tmp_path):
 
 # ---------------------------------------------------------------- several sources
 
+@pytest.mark.slow
 def test_several_sources_equal_the_same_data_in_one_bag(tmp_path):
     folder = tmp_path / "rec"
     e4 = write_e4_export(folder / "e4", seconds=40, start_s=EMOTIV_START_S - 10, seed=6)

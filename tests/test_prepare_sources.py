@@ -103,6 +103,7 @@ def write_layout(path, topics, order="time", **writer_options):
     return path
 
 
+@pytest.mark.slow
 def test_every_mcap_layout_reads_the_same_messages(tmp_path):
     topics = signal_topics(T0, 3, seed=9)
     reference = read_recording(write_layout(tmp_path / "reference.mcap", topics)).topics
@@ -241,6 +242,7 @@ def test_husformer_windowed_csv(tmp_path):
         read_husformer_csv(path)
 
 
+@pytest.mark.slow
 def test_wanted_topics_among_large_other_messages_read_exactly(tmp_path):
     """Chunks mostly of another topic's large messages (a camera): the wanted
     payloads are kept on their own, and come out as mcap's reader gives them."""

@@ -219,7 +219,9 @@ def test_an_unrated_phase_after_a_rated_one_gets_no_label():
     assert labels.isna().tolist() == [False, True, True, False]
 
 
-@pytest.mark.parametrize("given", ["parent", "root", "Wearable_Dataset", "STRESS"])
+@pytest.mark.parametrize("given", [  # a conversion each: two in make test-fast
+    pytest.param("parent", marks=pytest.mark.slow), "root",
+    pytest.param("Wearable_Dataset", marks=pytest.mark.slow), "STRESS"])
 def test_the_download_is_found_from_its_root_a_parent_or_a_folder_inside(wearable, tmp_path,
                                                                         given):
     download, _ = wearable
@@ -364,6 +366,7 @@ def test_force_never_replaces_a_folder_holding_the_download(wearable, tmp_path, 
     assert any(download.iterdir())
 
 
+@pytest.mark.slow
 def test_a_folder_holding_two_downloads_is_ambiguous(tmp_path):
     for copy in ("first", "second"):
         make.write_wearable_stress(tmp_path / "both" / copy)

@@ -83,6 +83,7 @@ def test_same_seed_gives_byte_identical_cohort_and_another_seed_does_not(tiny, t
     assert other.joinpath("recordings/P01_T1.mcap").read_bytes() != first["recordings/P01_T1.mcap"]
 
 
+@pytest.mark.slow
 def test_a_participant_does_not_depend_on_cohort_size(tiny, tmp_path):
     small = make_tiny_cohort(tmp_path / "small", seed=1, participants=2)
     for name in ("P01_T1", "P02_T3"):
@@ -117,6 +118,7 @@ def test_plain_mcap_reader_lists_topics_with_counts_near_rate_times_duration(tin
                 assert count == 2  # tag: trial start and end
 
 
+@pytest.mark.slow
 def test_plain_mcap_ros2_decoder_decodes_every_message(tiny):
     bag = tiny / "recordings/P01_T1.mcap"
     values: dict[str, list] = {topic: [] for topic in EXPECTED_TOPICS}
@@ -286,6 +288,7 @@ def _first_tiny_plan_and_trace():
 
 # ------------------------------------------------------------------------- db3
 
+@pytest.mark.slow
 def test_db3_bags_are_readable_with_sqlite3_and_carry_the_mcap_payloads(tiny, tmp_path):
     yaml = pytest.importorskip("yaml")  # PyYAML comes with lightning
 
@@ -389,6 +392,7 @@ def _awac(*arguments: str, cwd: Path) -> subprocess.CompletedProcess:
                           text=True, timeout=120, env=None)
 
 
+@pytest.mark.slow
 def test_cli_writes_an_artifact_prints_its_path_and_reuses_it(tmp_path, capsys):
     from awac.cli import main
     from mocas_tools.progress import set_quiet
@@ -422,11 +426,13 @@ def test_cli_entry_point_prints_the_path_last(tmp_path):
     assert artifacts.verify(out, "simulate")["info"]["trials"] == 3
 
 
-@pytest.mark.parametrize("arguments, needle", [
+@pytest.mark.parametrize("arguments, needle", [  # a process each: one in make test-fast
     (["--preset", "huge"], "preset 'huge'"),
-    (["--preset", "tiny", "--format", "bag"], "--format 'bag'"),
-    (["--preset", "tiny", "--participants", "0"], "participants=0"),
-    (["--preset", "tiny", "--false-isa-share", "1.5"], "false_isa_share=1.5"),
+    pytest.param(["--preset", "tiny", "--format", "bag"], "--format 'bag'", marks=pytest.mark.slow),
+    pytest.param(["--preset", "tiny", "--participants", "0"], "participants=0",
+                 marks=pytest.mark.slow),
+    pytest.param(["--preset", "tiny", "--false-isa-share", "1.5"], "false_isa_share=1.5",
+                 marks=pytest.mark.slow),
 ])
 def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, arguments, needle):
     result = _awac("simulate", *arguments, "--root", str(tmp_path), cwd=REPO)

@@ -158,6 +158,7 @@ def _tiny_predictor(kind=Predictor):
     return kind(model, backend="torch")
 
 
+@pytest.mark.slow
 def test_stale_modalities_and_gaps_are_skipped_and_counted():
     rates = {"eeg": (2, 32.0), "gsr": (1, 4.0)}
     native = {name: rate for name, (_, rate) in rates.items()}

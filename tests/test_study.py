@@ -219,6 +219,7 @@ def test_numbers_use_reproduces_keys_and_values(study):
     assert entries["table_s1.mean.F"].ours == pytest.approx(study.normalised["F"].mean())
 
 
+@pytest.mark.slow
 def test_power_grows_with_teams_for_a_real_effect():
     params = StudyParams()
     result = power_analysis(params, oracle(params), seed=1, team_counts=(8, 64), replicates=40)

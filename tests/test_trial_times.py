@@ -130,6 +130,7 @@ def test_a_miss_says_how_far_off_and_names_a_whole_hour_shift():
     assert part.startswith("15.0 s of its 20.0 s outside the recording")
 
 
+@pytest.mark.slow
 def test_prepare_reads_local_times_as_the_ns_table_and_names_an_hour_off(tmp_path):
     by_ns = write_folder(tmp_path / "ns")
     spec = load_spec(write_spec(by_ns))
