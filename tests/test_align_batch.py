@@ -116,7 +116,7 @@ target_rate_hz = 4
 def write_short_trials(folder, seed=5):
     """Two bags of 40 s (one with a 1 s gap in bvp and a NaN in gsr) and 70 short
     trials of 1 to 2.5 s with answers, some running past a bag's end."""
-    from test_prepare_bags import TRIAL_ROW, write_mcap
+    from bag_fixtures import TRIAL_ROW, write_mcap
 
     rng = np.random.default_rng(seed)
     rows = []
@@ -145,6 +145,7 @@ def write_short_trials(folder, seed=5):
     return pd.DataFrame(rows)
 
 
+@pytest.mark.slow
 def test_many_short_trials_prepare_as_a_few_at_a_time(tmp_path):
     """One prepare of all 70 trials gives, window for window, what prepares of
     seven trials at a time give (the window rows, the arrays, the drop counts)."""

@@ -355,6 +355,7 @@ def test_evaluation_document(team):
 
 # --- commands ----------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_train_allocator_and_evaluate_commands(tmp_path, capsys, monkeypatch):
     from allocator import train as train_module
     from awac import stages
@@ -446,6 +447,7 @@ def test_default_training_reaches_99_percent_of_the_oracle(team, tmp_path):
     assert document["ppo_beats_random"]
 
 
+@pytest.mark.slow
 def test_two_runs_of_a_seed_write_the_same_bytes(tmp_path):
     """Every file of a train-allocator artifact, its manifest included, is the
     same on a rerun in another process: the SB3 zip leaves out the model's
@@ -485,10 +487,15 @@ def test_two_runs_of_a_seed_write_the_same_bytes(tmp_path):
     run = run_record(first)["info"]
     assert [row["timesteps"] for row in run["curve_seconds"]] == [
         int(line.split(",")[0]) for line in (first / CURVE_FILE).read_text().splitlines()[1:]]
-    assert all(row["wall_s"] >= 0 and row["cpu_s"] >= 0 for row in run["curve_seconds"])
+    # Each row's seconds are counted from the start of training: they grow row by row,
+    # up to the whole training's.
+    for key, total in (("wall_s", "train_seconds"), ("cpu_s", "train_cpu_seconds")):
+        seconds = [row[key] for row in run["curve_seconds"]]
+        assert seconds == sorted(seconds) and seconds[-1] <= run[total] + 0.01, (key, seconds)
     assert run["hpm_source"] == str(HPM_FIXTURE) and run["train_seconds"] > 0
 
 
+@pytest.mark.slow
 def test_the_rewritten_sb3_zip_still_loads(tmp_path, team):
     """The SB3 zip without its class listings is still what stable-baselines3
     loads (our own file, written here: trusted), and the loaded model acts as

@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
-from test_prepare_bags import NS, T0, mcap_to_db3, signal_topics, write_mcap
+from bag_fixtures import NS, T0, mcap_to_db3, signal_topics, write_mcap
 
 from mocas_tools.decode import decode_topic
 from mocas_tools.errors import InputError
@@ -74,7 +74,7 @@ MCAP_LAYOUTS = {
 def write_layout(path, topics, order="time", **writer_options):
     """The topics' messages in one MCAP layout (mcap's Writer), each topic in its own order."""
     from mcap_ros2._dynamic import serialize_dynamic
-    from test_prepare_bags import MSGDEFS, message_for
+    from bag_fixtures import MSGDEFS, message_for
 
     events = [(topic, type_name, int(time), value) for topic, (type_name, times, values)
               in topics.items() for time, value in zip(times, values)]
@@ -103,6 +103,7 @@ def write_layout(path, topics, order="time", **writer_options):
     return path
 
 
+@pytest.mark.slow
 def test_every_mcap_layout_reads_the_same_messages(tmp_path):
     topics = signal_topics(T0, 3, seed=9)
     reference = read_recording(write_layout(tmp_path / "reference.mcap", topics)).topics
@@ -241,6 +242,7 @@ def test_husformer_windowed_csv(tmp_path):
         read_husformer_csv(path)
 
 
+@pytest.mark.slow
 def test_wanted_topics_among_large_other_messages_read_exactly(tmp_path):
     """Chunks mostly of another topic's large messages (a camera): the wanted
     payloads are kept on their own, and come out as mcap's reader gives them."""
