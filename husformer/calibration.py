@@ -21,12 +21,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from husformer.settings import NORMALISATIONS
 from mocas_tools.errors import InputError
 from mocas_tools.windows import WindowSet
+
+if TYPE_CHECKING:
+    from mocas_tools.window_store import WindowStore
 
 # A channel whose sd within a person is below this is constant for them: centred, not scaled.
 MIN_STD = 1e-6
@@ -109,9 +113,51 @@ def by_participant(windows: WindowSet) -> WindowSet:
     return WindowSet(windows.meta, arrays, windows.modalities, windows.manifest)
 
 
-def prepared(windows: WindowSet, normalisation: str) -> WindowSet:
-    """The windows a network of this ``normalisation`` trains on."""
+def by_participant_on_disk(store: WindowStore) -> WindowStore:
+    """`by_participant` of windows on disk, a bounded chunk at a time, into a
+    new store beside ``store``: each participant's statistics from one pass
+    of per-window summaries (`husformer.window_summaries`; equal to
+    `Calibration.of` of their windows to rounding, about 1e-16 relative),
+    applied as `Calibration.apply` does."""
+    from husformer.window_summaries import CHUNK_WINDOWS, summaries_of
+    from mocas_tools.window_store import WindowStore
+
+    summaries = summaries_of(store)
+    participants = store.meta["participant"].astype(str).to_numpy()
+    calibrations = {}
+    for participant in np.unique(participants):
+        rows = np.flatnonzero(participants == participant)
+        statistics = {}
+        for name in store.modalities:
+            if not summaries.finite(name):
+                raise InputError(f"calibration: modality {name!r} has NaN or infinite values")
+            mean, std = summaries.channel_statistics(name, rows)
+            statistics[name] = (mean, np.where(std < MIN_STD, 1.0, std))
+        calibrations[participant] = Calibration(statistics, len(rows))
+    standardised = WindowStore(store.meta, store.modalities, store.manifest,
+                               directory=store.directory)
+    for start, arrays in store.chunks(CHUNK_WINDOWS):
+        owners = participants[start:start + len(next(iter(arrays.values())))]
+        values = {name: np.empty(array.shape, dtype=np.float32) for name, array in arrays.items()}
+        for participant in np.unique(owners):
+            rows = np.flatnonzero(owners == participant)
+            own = {name: array[rows] for name, array in arrays.items()}
+            for name, array in calibrations[participant].apply(own).items():
+                values[name][rows] = array
+        standardised.write(np.arange(start, start + len(owners)), values)
+    return standardised
+
+
+def prepared(windows: WindowSet | WindowStore, normalisation: str) -> WindowSet | WindowStore:
+    """The windows a network of this ``normalisation`` trains on (for windows
+    on disk, made once per store and kept with it)."""
+    from mocas_tools.window_store import WindowStore
+
     if normalisation not in NORMALISATIONS:
         raise InputError(f"normalisation {normalisation!r}: expected one of "
                          f"{', '.join(NORMALISATIONS)}")
-    return by_participant(windows) if normalisation == "participant" else windows
+    if normalisation != "participant":
+        return windows
+    if isinstance(windows, WindowStore):
+        return windows.derived("participant", lambda: by_participant_on_disk(windows))
+    return by_participant(windows)

@@ -51,6 +51,7 @@ def _fit_apm(dataset_path, settings, hardware, root, folds, merge, final, force)
     from mocas_tools.artifacts import build, plan, verify
     from mocas_tools.errors import InputError
     from mocas_tools.progress import status
+    from mocas_tools.window_store import WindowStore
     from mocas_tools.windows import dataset_labels, read_windows
 
     if _helper_rank():
@@ -107,7 +108,7 @@ def _fit_apm(dataset_path, settings, hardware, root, folds, merge, final, force)
                       dataset["path"], dataset_labels(dataset))
         _train_in_processes(dataset, to_train, fold_artifacts, settings, hardware, force)
     elif to_train:
-        windows = read_windows(dataset["path"], manifest=dataset)
+        windows = WindowStore.from_dataset(dataset["path"], manifest=dataset)
         split_folds = make_folds(windows.meta, settings.folds, settings.split, settings.seed)
         check_classes(windows.meta, split_folds, dataset["path"], windows.labels)
         for k in to_train:
@@ -208,7 +209,7 @@ def _build_final(dataset, fold_artifacts, settings, hardware, force, windows=Non
     from husformer.training import check_hardware, final_epochs, train_final
     from mocas_tools.artifacts import build, plan
     from mocas_tools.progress import status
-    from mocas_tools.windows import read_windows
+    from mocas_tools.window_store import WindowStore
 
     known = known_best_epochs or {}
     best_epochs = [known[k] if k in known
@@ -225,7 +226,7 @@ def _build_final(dataset, fold_artifacts, settings, hardware, force, windows=Non
         return artifact
     check_hardware(hardware)
     if windows is None:
-        windows = read_windows(dataset["path"], manifest=dataset)
+        windows = WindowStore.from_dataset(dataset["path"], manifest=dataset)
     status(f"fit-apm: {settings.model} final model, every window, {epochs} epochs (the "
            "folds' median best)")
     if _helper_rank():
@@ -274,12 +275,12 @@ def _fold_job(dataset: dict, k: int, artifact, settings, hardware, force: bool) 
     workers share nothing) and is silent (bars of parallel folds would interleave)."""
     from husformer.folds import make_folds
     from mocas_tools.progress import set_quiet
-    from mocas_tools.windows import read_windows
+    from mocas_tools.window_store import WindowStore
 
     set_quiet(True)
-    windows = read_windows(dataset["path"], manifest=dataset)
-    folds = make_folds(windows.meta, settings.folds, settings.split, settings.seed)
-    build_fold(windows, folds[k], artifact, settings, hardware, force)
+    with WindowStore.from_dataset(dataset["path"], manifest=dataset) as windows:
+        folds = make_folds(windows.meta, settings.folds, settings.split, settings.seed)
+        build_fold(windows, folds[k], artifact, settings, hardware, force)
     return k
 
 

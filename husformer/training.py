@@ -32,8 +32,10 @@ from husformer import baselines, calibration
 from husformer.cv import BASELINE_COLUMNS, classification_metrics, predictions_table
 from husformer.folds import Fold
 from husformer.settings import FitSettings, Hardware
+from husformer.window_summaries import summaries_of
 from mocas_tools.errors import InputError
 from mocas_tools.progress import is_quiet
+from mocas_tools.window_store import WindowStore
 from mocas_tools.windows import LABELS, WindowSet
 
 # Lightning's start-up lines (which accelerators exist) say nothing about the
@@ -53,7 +55,7 @@ def model_config(settings: FitSettings, modalities: dict[str, Any],
                                       **settings.model_values()).to_dict()
 
 
-def _window_config(windows: WindowSet, settings: FitSettings) -> dict[str, Any]:
+def _window_config(windows: WindowSet | WindowStore, settings: FitSettings) -> dict[str, Any]:
     return model_config(settings, {name: shape.to_json()
                                    for name, shape in windows.modalities.items()},
                         windows.labels)
@@ -188,7 +190,7 @@ def _threads(hardware: Hardware):
         torch.set_num_threads(threads_before)
 
 
-def _module(windows: WindowSet, settings: FitSettings, data, validated: bool = True):
+def _module(windows: WindowSet | WindowStore, settings: FitSettings, data, validated: bool = True):
     """The LightningModule that trains on ``data``'s (a set-up
     `husformer.datamodule.WindowDataModule`) training part: a new network of
     the run's architecture, normalised and (for the focal loss) weighted by
@@ -245,7 +247,7 @@ def wait_for_rank_zero() -> None:
         dist.barrier()
 
 
-def train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: Path,
+def train_fold(windows: WindowSet | WindowStore, fold: Fold, settings: FitSettings, folder: Path,
                hardware: Hardware | None = None) -> dict[str, Any]:
     """Train and evaluate one fold into ``folder``; return its metrics."""
     folder = Path(folder)
@@ -255,7 +257,7 @@ def train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: Pa
         return _train_fold(windows, fold, settings, folder, hardware)
 
 
-def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: Path,
+def _train_fold(windows: WindowSet | WindowStore, fold: Fold, settings: FitSettings, folder: Path,
                 hardware: Hardware) -> dict[str, Any]:
     import lightning as L
     import torch
@@ -267,8 +269,10 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
 
     L.seed_everything(settings.seed, workers=True, verbose=False)
     windows = calibration.prepared(windows, settings.normalisation)
+    summaries = summaries_of(windows)
     data = WindowDataModule(windows, fold.train, fold.val, fold.test,
-                            batch_size=settings.batch_size, seed=settings.seed)
+                            batch_size=settings.batch_size, seed=settings.seed,
+                            summaries=summaries)
     data.setup("fit")
     module = _module(windows, settings, data)
 
@@ -304,14 +308,12 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
 
     probabilities = _predict(module.net, data.test_dataloader())
     outside = np.concatenate([fold.train, fold.val])
-    rows = np.concatenate([outside, fold.test])
-    features, _ = baselines.window_features(
-        {name: array[rows] for name, array in windows.arrays.items()}, windows.modalities)
     labels = windows.meta["label"].to_numpy().astype(np.int64)
     # The baselines need no validation part, so they train on the fold's whole
     # training side (train + val): everything but the test windows.
-    baseline_predictions = baselines.fit_predict(features[:len(outside)], labels[outside],
-                                                 features[len(outside):], seed=settings.seed)
+    baseline_predictions = baselines.fit_predict(summaries.features[outside], labels[outside],
+                                                 summaries.features[fold.test],
+                                                 seed=settings.seed)
     table = predictions_table(windows, fold, probabilities, baseline_predictions)
     table.to_parquet(folder / "predictions.parquet", index=False)
 
@@ -332,7 +334,7 @@ def _train_fold(windows: WindowSet, fold: Fold, settings: FitSettings, folder: P
     return metrics
 
 
-def train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder: Path,
+def train_final(windows: WindowSet | WindowStore, settings: FitSettings, epochs: int, folder: Path,
                 hardware: Hardware | None = None, best_epochs: list | None = None
                 ) -> dict[str, Any]:
     """Train the deployable model on every window for ``epochs`` epochs into
@@ -345,7 +347,7 @@ def train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder: 
         return _train_final(windows, settings, epochs, folder, hardware, best_epochs)
 
 
-def _train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder: Path,
+def _train_final(windows: WindowSet | WindowStore, settings: FitSettings, epochs: int, folder: Path,
                  hardware: Hardware, best_epochs: list | None) -> dict[str, Any]:
     import lightning as L
 
@@ -357,7 +359,7 @@ def _train_final(windows: WindowSet, settings: FitSettings, epochs: int, folder:
     windows = calibration.prepared(windows, settings.normalisation)
     everything = np.arange(len(windows))
     data = WindowDataModule(windows, everything, None, batch_size=settings.batch_size,
-                            seed=settings.seed)
+                            seed=settings.seed, summaries=summaries_of(windows))
     data.setup("fit")
     module = _module(windows, settings, data, validated=False)
     trainer = _trainer(settings, hardware, folder, [], "final model", epochs,

@@ -80,6 +80,19 @@ class WindowSet:
                          {name: array[index] for name, array in self.arrays.items()},
                          self.modalities, self.manifest)
 
+    def read(self, index: np.ndarray) -> dict[str, np.ndarray]:
+        """{modality: (len(index), C, T) float32} of rows ``index`` (positions),
+        as `mocas_tools.window_store.WindowStore.read` gives them from disk."""
+        index = np.asarray(index, dtype=np.int64)
+        return {name: array[index] for name, array in self.arrays.items()}
+
+    def chunks(self, windows: int):
+        """(first position, {modality: (k, C, T)}) for consecutive runs of at
+        most ``windows`` rows, in order (views, no copies)."""
+        for start in range(0, len(self), windows):
+            yield start, {name: array[start:start + windows]
+                          for name, array in self.arrays.items()}
+
 
 def dataset_labels(manifest: Mapping[str, Any]) -> list[str]:
     """A prepare manifest's classes, in scale order (low, medium, high for a
@@ -129,18 +142,8 @@ def write_windows(folder: Path, meta: pd.DataFrame, arrays: Mapping[str, np.ndar
                        use_dictionary=[c for c in columns if c not in modalities])
 
 
-def read_windows(folder: Path | str, manifest: Mapping[str, Any] | None = None,
-                 modalities: list[str] | None = None) -> WindowSet:
-    """Read a prepared window dataset (all of it, or only some modalities).
-
-    ``manifest`` is the verified manifest of the prepare artifact (from
-    ``mocas_tools.artifacts.verify``); it is read from the folder when absent.
-    """
-    folder = Path(folder)
-    if manifest is None:
-        from mocas_tools.artifacts import verify
-
-        manifest = verify(folder, "prepare")
+def _shapes(folder: Path, manifest: Mapping[str, Any],
+            modalities: list[str] | None) -> dict[str, ModalityShape]:
     shapes = {name: ModalityShape.from_json(entry)
               for name, entry in manifest["info"]["modalities"].items()}
     if modalities is not None:
@@ -149,27 +152,84 @@ def read_windows(folder: Path | str, manifest: Mapping[str, Any] | None = None,
             raise InputError(f"{folder}: no modality {', '.join(unknown)} "
                              f"(the dataset has {', '.join(shapes)})")
         shapes = {name: shapes[name] for name in modalities}
+    return shapes
+
+
+def _window_dataset(folder: Path, manifest: Mapping[str, Any]) -> pads.Dataset:
     # Only the files the manifest lists: a partition copied into the folder
     # later (windows/participant=P99/) is not data of this artifact.
     listed = sorted(str(folder / name) for name in manifest.get("files", {})
                     if name.startswith(f"{WINDOWS_DIR}/") and name.endswith(".parquet"))
     if not listed:
         raise InputError(f"{folder}: the manifest lists no window files under {WINDOWS_DIR}/")
-    dataset = pads.dataset(listed, format="parquet", partitioning="hive",
-                           partition_base_dir=str(folder / WINDOWS_DIR))
+    return pads.dataset(listed, format="parquet", partitioning="hive",
+                        partition_base_dir=str(folder / WINDOWS_DIR))
+
+
+def _verified(folder: Path, manifest: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    if manifest is None:
+        from mocas_tools.artifacts import verify
+
+        manifest = verify(folder, "prepare")
+    return manifest
+
+
+def read_windows(folder: Path | str, manifest: Mapping[str, Any] | None = None,
+                 modalities: list[str] | None = None) -> WindowSet:
+    """Read a prepared window dataset (all of it, or only some modalities).
+
+    ``manifest`` is the verified manifest of the prepare artifact (from
+    ``mocas_tools.artifacts.verify``); it is read from the folder when absent.
+    """
+    folder = Path(folder)
+    manifest = _verified(folder, manifest)
+    shapes = _shapes(folder, manifest, modalities)
+    dataset = _window_dataset(folder, manifest)
     wanted = [name for name in dataset.schema.names if name not in manifest["info"]["modalities"]]
     table = dataset.to_table(columns=wanted + list(shapes))
     meta = table.select(wanted).to_pandas()
     meta["participant"] = meta["participant"].astype(str)
     arrays = {}
     for name, shape in shapes.items():
-        column = table.column(name).combine_chunks()
-        flat = column.values.to_numpy(zero_copy_only=False)
-        arrays[name] = flat.reshape(len(meta), shape.channels, shape.samples)
+        arrays[name] = _column_array(table.column(name), shape)
     order = np.lexsort([meta[key].to_numpy() for key in reversed(SORT_KEYS)])
     meta = meta.iloc[order].reset_index(drop=True)
     arrays = {name: np.ascontiguousarray(array[order]) for name, array in arrays.items()}
     return WindowSet(meta, arrays, shapes, dict(manifest))
+
+
+def _column_array(column: pa.ChunkedArray | pa.FixedSizeListArray,
+                  shape: ModalityShape) -> np.ndarray:
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks()
+    size = shape.channels * shape.samples
+    # A batch's column may be a slice of a longer list array: its values start at its offset.
+    flat = column.values.slice(column.offset * size, len(column) * size)
+    return flat.to_numpy(zero_copy_only=False).reshape(len(column), shape.channels, shape.samples)
+
+
+def window_batches(folder: Path | str, manifest: Mapping[str, Any] | None = None,
+                   modalities: list[str] | None = None, windows: int = 256):
+    """The windows of a prepared dataset in batches of at most ``windows``
+    rows, in the files' order (not sorted): (keys, {modality: (k, C, T)
+    float32}) with ``keys`` the rows' participant (str), trial and window.
+    Parquet is decoded a batch at a time, one file after the other, its pages
+    streamed (no whole row group buffered), so what is held does not grow with
+    the dataset."""
+    folder = Path(folder)
+    manifest = _verified(folder, manifest)
+    shapes = _shapes(folder, manifest, modalities)
+    dataset = _window_dataset(folder, manifest)
+    scan = pads.ParquetFragmentScanOptions(use_buffered_stream=True, pre_buffer=False)
+    for batch in dataset.to_batches(columns=SORT_KEYS + list(shapes), batch_size=windows,
+                                    batch_readahead=1, fragment_readahead=1,
+                                    fragment_scan_options=scan):
+        if batch.num_rows == 0:
+            continue
+        keys = batch.select(SORT_KEYS).to_pandas()
+        keys["participant"] = keys["participant"].astype(str)
+        yield keys, {name: _column_array(batch.column(name), shape)
+                     for name, shape in shapes.items()}
 
 
 def read_trials(folder: Path | str) -> pd.DataFrame:

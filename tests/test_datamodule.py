@@ -1,13 +1,16 @@
-"""The training loaders' batches: one gather per modality (WindowTensors.__getitems__)
+"""The training loaders' batches: one read per batch (WindowRows.__getitems__)
 gives exactly the batches of per-window indexing and torch's default collation."""
 
+import numpy as np
+import pandas as pd
 import torch
 from torch.utils.data import DataLoader
 
-from husformer.datamodule import WindowTensors, batch_as_is
+from husformer.datamodule import WindowRows, batch_as_is
+from mocas_tools.windows import ModalityShape, WindowSet
 
 
-class PerWindow(WindowTensors):
+class PerWindow(WindowRows):
     __getitems__ = None  # the DataLoader's fetcher then indexes window by window
 
 
@@ -16,13 +19,18 @@ def test_gathered_batches_equal_per_window_collation():
     inputs = {"bvp": torch.randn(50, 1, 64, generator=generator),
               "eeg": torch.randn(50, 5, 32, generator=generator)}
     labels = torch.randint(0, 3, (50,), generator=generator)
+    windows = WindowSet(pd.DataFrame({"label": labels.numpy()}),
+                        {name: tensor.numpy() for name, tensor in inputs.items()},
+                        {"bvp": ModalityShape(1, 64, 64.0, []), "eeg": ModalityShape(5, 32, 32.0, [])},
+                        {})
+    everything = np.arange(50)
 
     def batches(dataset, **options):
         return list(DataLoader(dataset, batch_size=16, shuffle=True,
                                generator=torch.Generator().manual_seed(3), **options))
 
-    gathered = batches(WindowTensors(inputs, labels), collate_fn=batch_as_is)
-    collated = batches(PerWindow(inputs, labels))
+    gathered = batches(WindowRows(windows, everything, labels.numpy()), collate_fn=batch_as_is)
+    collated = batches(PerWindow(windows, everything, labels.numpy()))
     assert len(gathered) == len(collated) == 4
     for (gathered_inputs, gathered_labels), (collated_inputs, collated_labels) in zip(
             gathered, collated):
