@@ -1,0 +1,202 @@
+"""fit-apm's windows from disk in bounded batches (mocas_tools.window_store,
+husformer.window_summaries): the store holds the windows read_windows reads,
+in its order; what fit-apm computes from it (normalisation statistics, the
+logistic regression's features, participant normalisation, the loaders'
+batches, a trained fold) equals what it computes from the windows in memory;
+and no step holds more windows than its batch."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from fixtures import one_torch_thread
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_fit_apm import MODALITIES, make_windows  # noqa: E402  (the fit-apm fixture's windows)
+
+from husformer import baselines, calibration  # noqa: E402
+from husformer.datamodule import WindowDataModule, channel_statistics  # noqa: E402
+from husformer.window_summaries import WindowSummaries  # noqa: E402
+from mocas_tools import artifacts  # noqa: E402
+from mocas_tools.errors import InputError  # noqa: E402
+from mocas_tools.window_store import WindowStore  # noqa: E402
+from mocas_tools.windows import LABELS, read_windows, write_windows  # noqa: E402
+
+one_thread = pytest.fixture(autouse=True)(one_torch_thread)
+
+
+def _dataset(root: Path, name: str, meta, arrays) -> Path:
+    plan = artifacts.plan(root / "datasets", name, "prepare", 1, {"name": name})
+
+    def fill(writer):
+        write_windows(writer.folder, meta, arrays, MODALITIES)
+        writer.info.update({"modalities": {n: s.to_json() for n, s in MODALITIES.items()},
+                            "labels": list(LABELS), "windows_kept": len(meta)})
+
+    return artifacts.build(plan, fill)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """The fit-apm fixture's windows, with participant names whose files'
+    order ("P02-b/" before "P02/": '-' sorts before '/') is not the windows'
+    sorted order ("P02" before "P02-b")."""
+    meta, arrays = make_windows(participants=6, trials=3, windows_per_trial=12, seed=3)
+    meta["participant"] = meta["participant"].replace({"P03": "P02-b", "P05": "P04-b"})
+    return _dataset(tmp_path_factory.mktemp("store"), "store", meta, arrays)
+
+
+@pytest.fixture(scope="module")
+def in_memory(dataset):
+    return read_windows(dataset)
+
+
+@pytest.fixture
+def store(dataset):
+    with WindowStore.from_dataset(dataset, batch_windows=7) as opened:
+        yield opened
+
+
+def test_the_store_holds_read_windows_rows_in_its_order(store, in_memory):
+    assert list(store.meta["participant"].unique())[:3] == ["P01", "P02", "P02-b"]
+    assert store.meta.equals(in_memory.meta)
+    assert store.modalities == in_memory.modalities and store.labels == in_memory.labels
+    everything = store.read(np.arange(len(store)))
+    for name, array in in_memory.arrays.items():
+        assert everything[name].dtype == np.float32
+        assert np.array_equal(everything[name], array)
+    # Any positions, in any order, repeated: the rows asked for.
+    positions = np.random.default_rng(0).integers(0, len(store), 50)
+    positions[10:20] = np.arange(30, 40)  # a run read at once
+    for name, array in store.read(positions).items():
+        assert np.array_equal(array, in_memory.arrays[name][positions])
+    with pytest.raises(IndexError):
+        store.read([len(store)])
+
+
+def test_no_step_holds_more_windows_than_its_batch(dataset):
+    with WindowStore.from_dataset(dataset, batch_windows=5) as store:
+        assert store.largest_batch == 5  # Parquet decoded 5 rows at a time
+        assert store.largest_read == 0
+        summaries = WindowSummaries.of(store, chunk_windows=9)
+        assert store.largest_read == 9
+        data = WindowDataModule(store, np.arange(0, 100), np.arange(100, 150),
+                                np.arange(150, len(store)), batch_size=8, eval_batch_size=16,
+                                summaries=summaries)
+        data.setup("fit")
+        for loader in (data.train_dataloader(), data.val_dataloader(), data.test_dataloader()):
+            for _ in loader:
+                pass
+        assert store.largest_read == 16
+
+
+def test_the_store_file_goes_with_the_store(dataset):
+    store = WindowStore.from_dataset(dataset)
+    folder = store.path.parent
+    assert store.path.stat().st_size == len(store) * store.record_bytes
+    store.close()
+    assert not folder.exists()
+    dropped = WindowStore.from_dataset(dataset)
+    folder = dropped.path.parent
+    del dropped
+    assert not folder.exists()
+
+
+@pytest.mark.parametrize("chunk", [1, 13, 1000])
+def test_summaries_are_the_baseline_features_of_the_whole_arrays(store, in_memory, chunk):
+    expected, names = baselines.window_features(in_memory.arrays, in_memory.modalities)
+    for source in (store, in_memory):
+        summaries = WindowSummaries.of(source, chunk_windows=chunk)
+        assert summaries.names == names
+        assert np.array_equal(summaries.features, expected, equal_nan=True)
+    for name, array in in_memory.arrays.items():
+        assert np.array_equal(summaries.window_means(name), array.astype(np.float64).mean(axis=-1))
+        assert np.array_equal(summaries.window_sds(name), array.astype(np.float64).std(axis=-1))
+
+
+def test_streamed_statistics_equal_the_in_memory_ones(store, in_memory):
+    summaries = WindowSummaries.of(store)
+    rows = np.flatnonzero(in_memory.meta["participant"].isin(["P01", "P02-b", "P06"]))
+    for name, array in in_memory.arrays.items():
+        values = array[rows].astype(np.float64)
+        mean, std = summaries.channel_statistics(name, rows)
+        np.testing.assert_allclose(mean, values.mean(axis=(0, 2)), rtol=1e-12)
+        np.testing.assert_allclose(std, values.std(axis=(0, 2)), rtol=1e-9)
+        # What the network gets: float32, equal here to the last bit.
+        data = WindowDataModule(store, rows, rows, summaries=summaries)
+        data.setup("fit")
+        for got, want in zip(data.normalisation[name], channel_statistics(array[rows])):
+            assert np.array_equal(got, want)
+
+
+def test_participant_normalisation_on_disk_equals_in_memory(store, in_memory):
+    on_disk = calibration.prepared(store, "participant")
+    assert calibration.prepared(store, "participant") is on_disk  # made once per store
+    assert calibration.prepared(store, "dataset") is store
+    expected = calibration.by_participant(in_memory)
+    got = on_disk.read(np.arange(len(on_disk)))
+    for name, array in expected.arrays.items():
+        np.testing.assert_allclose(got[name], array, rtol=1e-6, atol=1e-6)
+    folder = on_disk.path.parent
+    store.close()
+    assert not folder.exists()
+
+
+def test_the_loaders_give_the_in_memory_batches(store, in_memory):
+    train, val, test = np.arange(0, 120, 2), np.arange(1, 120, 2), np.arange(120, len(store))
+
+    def batches(source):
+        data = WindowDataModule(source, train, val, test, batch_size=16, eval_batch_size=32,
+                                seed=5)
+        data.setup("fit")
+        return data, [list(data.train_dataloader()), list(data.val_dataloader()),
+                      list(data.test_dataloader())]
+
+    memory_data, memory_batches = batches(in_memory)
+    store_data, store_batches = batches(store)
+    for name in MODALITIES:
+        for got, want in zip(store_data.normalisation[name], memory_data.normalisation[name]):
+            assert np.array_equal(got, want)
+    for got_loader, want_loader in zip(store_batches, memory_batches):
+        assert len(got_loader) == len(want_loader)
+        for (got_inputs, got_labels), (want_inputs, want_labels) in zip(got_loader, want_loader):
+            assert torch.equal(got_labels, want_labels)
+            for name in MODALITIES:
+                assert torch.equal(got_inputs[name], want_inputs[name])
+    # The shuffle is the seeded one: another seed, other batches.
+    other = WindowDataModule(store, train, val, seed=6)
+    other.setup("fit")
+    assert not torch.equal(next(iter(other.train_dataloader()))[1][:16], store_batches[0][0][1])
+
+
+def test_non_finite_windows_are_refused_before_training(tmp_path):
+    meta, arrays = make_windows(participants=3, trials=1, windows_per_trial=4, seed=1)
+    arrays["gsr"][5, 0, 2] = np.nan
+    dataset = _dataset(tmp_path, "nan", meta, arrays)
+    with WindowStore.from_dataset(dataset) as store:
+        data = WindowDataModule(store, np.arange(6), np.arange(6, 12))
+        with pytest.raises(InputError, match="modality gsr: the window arrays hold NaN"):
+            data.setup("fit")
+
+
+@pytest.mark.parametrize("normalisation", ["dataset", "participant"])
+def test_a_fold_trained_from_disk_equals_one_trained_in_memory(store, in_memory, tmp_path,
+                                                               normalisation):
+    from husformer.folds import make_folds
+    from husformer.settings import FitSettings
+    from husformer.training import train_fold
+
+    settings = FitSettings(folds=3, max_epochs=1, batch_size=16, normalisation=normalisation,
+                           model_options={"width": 10, "layers": 1})
+    fold = make_folds(in_memory.meta, 3, "participant", 0)[1]
+    train_fold(in_memory, fold, settings, tmp_path / "memory")
+    train_fold(store, fold, settings, tmp_path / "disk")
+    for name in ("metrics.json", "predictions.parquet", "model.pt"):
+        assert (tmp_path / "disk" / name).read_bytes() == (tmp_path / "memory" / name).read_bytes()
+    metrics = json.loads((tmp_path / "disk" / "metrics.json").read_text())
+    assert metrics["windows"]["test"] == len(fold.test)
