@@ -5,9 +5,12 @@
 Prepares the tiny synthetic cohort once (``awac simulate --preset tiny``,
 ``awac prepare``; into --work, which datasets/ keeps out of git), then writes
 datasets of 1x, 4x and 16x the windows of a base dataset with the same
-Parquet schema: the tiny dataset's participants repeated under new names
-(``P01-r2``, ...; the base is --base-copies of them), one participant file
-at a time through `mocas_tools.windows.write_windows`, as prepare artifacts.
+Parquet schema, as prepare artifacts: the tiny dataset's participants
+repeated under new names (``P01-r2``, ...; --base-copies of them in every
+dataset), and for Nx each of their trials N times (numbered on), so the
+files stay as many and grow longer; each copy's values scaled by 1 + N(0,
+1e-3) so that it compresses as distinct windows do; written one participant
+copy at a time through `mocas_tools.windows.write_windows`.
 On each it runs ``awac fit-apm`` in a fresh child process (Husformer width
 10, one epoch, fold 0 of 2, one thread) and reads the child's own peak
 resident memory as it ends (VmHWM in /proc/self/status: getrusage's
@@ -65,26 +68,49 @@ def base_dataset(work: Path) -> Path:
     return dataset
 
 
-def replicated(tiny: Path, copies: int, work: Path) -> Path:
-    """A prepare artifact holding ``copies`` of every participant of ``tiny``."""
+def replicated(tiny: Path, participant_copies: int, trial_copies: int, work: Path) -> Path:
+    """A prepare artifact holding ``participant_copies`` of every participant
+    of ``tiny``, each with ``trial_copies`` of every trial (numbered on): the
+    same files, each longer, as the dataset grows."""
+    import numpy as np
+    import pandas as pd
+
     from mocas_tools import artifacts
     from mocas_tools.windows import read_windows, write_windows
 
     windows = read_windows(tiny)
     info = windows.manifest["info"]
-    plan = artifacts.plan(work / "datasets", f"replicated-{copies}", "prepare", 1,
-                          {"copies": copies}, {"dataset": windows.manifest["fingerprint"]})
+    plan = artifacts.plan(work / "datasets", f"replicated-{participant_copies}x{trial_copies}",
+                          "prepare", 1, {"participants": participant_copies,
+                                         "trials": trial_copies, "jitter": 1e-3},
+                          {"dataset": windows.manifest["fingerprint"]})
     if plan.is_complete():
         return plan.path
+    trial_span = int(windows.meta["trial"].max())
+
+    def copied(copy: int, repeat: int) -> dict[str, np.ndarray]:
+        # Each copy scaled by its own 1 + N(0, 1e-3) per value, so that the
+        # Parquet compresses as distinct windows do, not as repeats.
+        rng = np.random.default_rng([copy, repeat])
+        return {name: (array * (1 + 1e-3 * rng.standard_normal(array.shape))).astype(np.float32)
+                for name, array in windows.arrays.items()}
 
     def fill(writer) -> None:
-        for copy in range(copies):
-            meta = windows.meta.copy()
-            if copy:
-                meta["participant"] = meta["participant"] + f"-r{copy + 1}"
-            write_windows(writer.folder, meta, windows.arrays, windows.modalities)
+        for copy in range(participant_copies):  # one participant copy's files at a time
+            metas, parts = [], []
+            for repeat in range(trial_copies):
+                meta = windows.meta.copy()
+                meta["trial"] = meta["trial"] + repeat * trial_span
+                if copy:
+                    meta["participant"] = meta["participant"] + f"-r{copy + 1}"
+                metas.append(meta)
+                parts.append(copied(copy, repeat))
+            arrays = {name: np.concatenate([part[name] for part in parts])
+                      for name in windows.arrays}
+            write_windows(writer.folder, pd.concat(metas, ignore_index=True), arrays,
+                          windows.modalities)
         writer.info.update({"modalities": info["modalities"], "labels": windows.labels,
-                            "windows_kept": copies * len(windows)})
+                            "windows_kept": participant_copies * trial_copies * len(windows)})
 
     return artifacts.build(plan, fill)
 
@@ -114,7 +140,7 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=REPO / "datasets" / "bench-memory")
     parser.add_argument("--factors", type=int, nargs="+", default=[1, 4, 16])
     parser.add_argument("--base-copies", type=int, default=4,
-                        help="copies of the tiny dataset's participants in the 1x dataset")
+                        help="copies of the tiny dataset's participants (in every dataset)")
     parser.add_argument("--code", type=Path, default=REPO,
                         help="the checkout whose awac runs fit-apm (default: this one)")
     args = parser.parse_args()
@@ -123,7 +149,7 @@ def main() -> None:
     tiny = base_dataset(work)
     rows, first = [], None
     for factor in args.factors:
-        dataset = replicated(tiny, factor * args.base_copies, work)
+        dataset = replicated(tiny, args.base_copies, factor, work)
         from mocas_tools.artifacts import verify
 
         windows = verify(dataset, "prepare")["info"]["windows_kept"]

@@ -212,24 +212,32 @@ def window_batches(folder: Path | str, manifest: Mapping[str, Any] | None = None
                    modalities: list[str] | None = None, windows: int = 256):
     """The windows of a prepared dataset in batches of at most ``windows``
     rows, in the files' order (not sorted): (keys, {modality: (k, C, T)
-    float32}) with ``keys`` the rows' participant (str), trial and window.
-    Parquet is decoded a batch at a time, one file after the other, its pages
-    streamed (no whole row group buffered), so what is held does not grow with
-    the dataset."""
+    float32}) with ``keys`` the rows' participant (str, as `read_windows`
+    has it), trial and window. One file after the other, each decoded a
+    batch at a time with its pages streamed (no row group buffered whole), so
+    what is held does not grow with the dataset."""
     folder = Path(folder)
     manifest = _verified(folder, manifest)
     shapes = _shapes(folder, manifest, modalities)
-    dataset = _window_dataset(folder, manifest)
-    scan = pads.ParquetFragmentScanOptions(use_buffered_stream=True, pre_buffer=False)
-    for batch in dataset.to_batches(columns=SORT_KEYS + list(shapes), batch_size=windows,
-                                    batch_readahead=1, fragment_readahead=1,
-                                    fragment_scan_options=scan):
-        if batch.num_rows == 0:
-            continue
-        keys = batch.select(SORT_KEYS).to_pandas()
-        keys["participant"] = keys["participant"].astype(str)
-        yield keys, {name: _column_array(batch.column(name), shape)
-                     for name, shape in shapes.items()}
+    for fragment in _window_dataset(folder, manifest).get_fragments():
+        # The participant as the dataset reads it: the file's column, or the
+        # hive partition's value with the type pyarrow inferred for it.
+        partition = pads.get_partition_keys(fragment.partition_expression)
+        in_file = [key for key in SORT_KEYS if key in fragment.physical_schema.names]
+        parquet = pq.ParquetFile(fragment.path, pre_buffer=False, buffer_size=1 << 20)
+        # One thread: converting in Arrow's pool, batch after batch, left the
+        # process ~10 KB larger per window (the allocator's per-thread arenas).
+        for batch in parquet.iter_batches(batch_size=windows, columns=in_file + list(shapes),
+                                          use_threads=False):
+            if batch.num_rows == 0:
+                continue
+            keys = batch.select(in_file).to_pandas(use_threads=False)
+            for key in SORT_KEYS:
+                if key not in keys:
+                    keys[key] = partition[key]
+            keys["participant"] = keys["participant"].astype(str)
+            yield keys[SORT_KEYS], {name: _column_array(batch.column(name), shape)
+                                    for name, shape in shapes.items()}
 
 
 def read_trials(folder: Path | str) -> pd.DataFrame:

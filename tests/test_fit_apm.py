@@ -51,7 +51,12 @@ def make_windows(participants: int = 6, trials: int = 3, windows_per_trial: int 
 
 def make_dataset(root, seed: int = 0, **sizes):
     meta, arrays = make_windows(seed=seed, **sizes)
-    art = artifacts.plan(root / "datasets", "test", "prepare", 1, {"seed": seed, **sizes})
+    return windows_artifact(root, "test", {"seed": seed, **sizes}, meta, arrays)
+
+
+def windows_artifact(root, name: str, params: dict, meta, arrays):
+    """A prepare artifact at root/datasets of these windows (of MODALITIES)."""
+    art = artifacts.plan(root / "datasets", name, "prepare", 1, params)
 
     def fill(writer):
         write_windows(writer.folder, meta, arrays, MODALITIES)

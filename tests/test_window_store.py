@@ -17,28 +17,16 @@ import torch
 from fixtures import one_torch_thread
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_fit_apm import MODALITIES, make_windows  # noqa: E402  (the fit-apm fixture's windows)
+from test_fit_apm import MODALITIES, make_windows, windows_artifact  # noqa: E402
 
 from husformer import baselines, calibration  # noqa: E402
 from husformer.datamodule import WindowDataModule, channel_statistics  # noqa: E402
 from husformer.window_summaries import WindowSummaries  # noqa: E402
-from mocas_tools import artifacts  # noqa: E402
 from mocas_tools.errors import InputError  # noqa: E402
 from mocas_tools.window_store import WindowStore  # noqa: E402
-from mocas_tools.windows import LABELS, read_windows, write_windows  # noqa: E402
+from mocas_tools.windows import read_windows  # noqa: E402
 
 one_thread = pytest.fixture(autouse=True)(one_torch_thread)
-
-
-def _dataset(root: Path, name: str, meta, arrays) -> Path:
-    plan = artifacts.plan(root / "datasets", name, "prepare", 1, {"name": name})
-
-    def fill(writer):
-        write_windows(writer.folder, meta, arrays, MODALITIES)
-        writer.info.update({"modalities": {n: s.to_json() for n, s in MODALITIES.items()},
-                            "labels": list(LABELS), "windows_kept": len(meta)})
-
-    return artifacts.build(plan, fill)
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +36,7 @@ def dataset(tmp_path_factory):
     sorted order ("P02" before "P02-b")."""
     meta, arrays = make_windows(participants=6, trials=3, windows_per_trial=12, seed=3)
     meta["participant"] = meta["participant"].replace({"P03": "P02-b", "P05": "P04-b"})
-    return _dataset(tmp_path_factory.mktemp("store"), "store", meta, arrays)
+    return windows_artifact(tmp_path_factory.mktemp("store"), "store", {}, meta, arrays)
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +165,7 @@ def test_the_loaders_give_the_in_memory_batches(store, in_memory):
 def test_non_finite_windows_are_refused_before_training(tmp_path):
     meta, arrays = make_windows(participants=3, trials=1, windows_per_trial=4, seed=1)
     arrays["gsr"][5, 0, 2] = np.nan
-    dataset = _dataset(tmp_path, "nan", meta, arrays)
+    dataset = windows_artifact(tmp_path, "nan", {}, meta, arrays)
     with WindowStore.from_dataset(dataset) as store:
         data = WindowDataModule(store, np.arange(6), np.arange(6, 12))
         with pytest.raises(InputError, match="modality gsr: the window arrays hold NaN"):
