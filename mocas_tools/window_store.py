@@ -88,6 +88,8 @@ class WindowStore:
                                                  windows=batch_windows):
             store.largest_batch = max(store.largest_batch, len(batch_keys))
             positions = keys.get_indexer(pd.MultiIndex.from_frame(batch_keys[SORT_KEYS]))
+            if (positions < 0).any():  # the files changed between the two reads
+                raise InputError(f"{folder}: the window files changed while being read")
             store.write(positions, arrays)
         return store
 

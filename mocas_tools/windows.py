@@ -225,8 +225,8 @@ def window_batches(folder: Path | str, manifest: Mapping[str, Any] | None = None
         partition = pads.get_partition_keys(fragment.partition_expression)
         in_file = [key for key in SORT_KEYS if key in fragment.physical_schema.names]
         parquet = pq.ParquetFile(fragment.path, pre_buffer=False, buffer_size=1 << 20)
-        # One thread: converting in Arrow's pool, batch after batch, left the
-        # process ~10 KB larger per window (the allocator's per-thread arenas).
+        # One thread: decoding and converting in Arrow's thread pool, batch
+        # after batch, grew the process with the windows read (docs/fit-apm.md).
         for batch in parquet.iter_batches(batch_size=windows, columns=in_file + list(shapes),
                                           use_threads=False):
             if batch.num_rows == 0:
