@@ -1,6 +1,7 @@
 """Benchmark: fit-apm's peak memory as the window dataset grows.
 
     python bench/memory.py [--work datasets/bench-memory] [--factors 1 4 16] [--code DIR]
+                           [--dataset PREPARED ...]
 
 Prepares the tiny synthetic cohort once (``awac simulate --preset tiny``,
 ``awac prepare``; into --work, which datasets/ keeps out of git), then writes
@@ -18,7 +19,8 @@ resident memory as it ends (VmHWM in /proc/self/status: getrusage's
 report at least the parent's peak). Prints a markdown table: windows, Parquet
 MB, peak RSS MB, its ratio to the smallest dataset's, seconds of the child.
 
-``--code DIR`` runs the child with another checkout's ``awac`` first on
+``--dataset`` adds a row for a prepare artifact of one's own (ratio to
+the first row). ``--code DIR`` runs the child with another checkout's ``awac`` first on
 PYTHONPATH (e.g. one from before fit-apm streamed its windows), on the same
 datasets.
 """
@@ -143,21 +145,25 @@ def main() -> None:
                         help="copies of the tiny dataset's participants (in every dataset)")
     parser.add_argument("--code", type=Path, default=REPO,
                         help="the checkout whose awac runs fit-apm (default: this one)")
+    parser.add_argument("--dataset", type=Path, action="append", default=[],
+                        help="a prepare artifact to measure too (a row of its own; repeatable)")
     args = parser.parse_args()
+    from mocas_tools.artifacts import verify
+
     work = args.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     tiny = base_dataset(work)
+    named = [(f"{factor}x", replicated(tiny, args.base_copies, factor, work))
+             for factor in args.factors]
+    named += [(path.name, path.resolve()) for path in args.dataset]
     rows, first = [], None
-    for factor in args.factors:
-        dataset = replicated(tiny, args.base_copies, factor, work)
-        from mocas_tools.artifacts import verify
-
+    for name, dataset in named:
         windows = verify(dataset, "prepare")["info"]["windows_kept"]
         peak, seconds = measure(dataset, work / "fit-root", args.code.resolve())
         first = first or peak
-        rows.append(f"| {factor}x | {windows} | {parquet_mb(dataset):.1f} | {peak:.0f} | "
+        rows.append(f"| {name} | {windows} | {parquet_mb(dataset):.1f} | {peak:.0f} | "
                     f"{peak / first:.2f} | {seconds:.1f} |")
-        print(f"{factor}x: {windows} windows, peak {peak:.0f} MB, {seconds:.1f} s",
+        print(f"{name}: {windows} windows, peak {peak:.0f} MB, {seconds:.1f} s",
               file=sys.stderr, flush=True)
     print(f"fit-apm {' '.join(FIT_OPTIONS)} (code: {args.code.resolve()})\n")
     print("| dataset | windows | Parquet MB | peak RSS MB | ratio to 1x | seconds |")

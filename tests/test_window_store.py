@@ -22,6 +22,7 @@ from test_fit_apm import MODALITIES, make_windows, windows_artifact  # noqa: E40
 from husformer import baselines, calibration  # noqa: E402
 from husformer.datamodule import WindowDataModule, channel_statistics  # noqa: E402
 from husformer.window_summaries import WindowSummaries  # noqa: E402
+from mocas_tools import artifacts  # noqa: E402
 from mocas_tools.errors import InputError  # noqa: E402
 from mocas_tools.window_store import WindowStore  # noqa: E402
 from mocas_tools.windows import read_windows  # noqa: E402
@@ -65,6 +66,35 @@ def test_the_store_holds_read_windows_rows_in_its_order(store, in_memory):
         assert np.array_equal(array, in_memory.arrays[name][positions])
     with pytest.raises(IndexError):
         store.read([len(store)])
+
+
+def test_a_file_of_unsorted_rows_with_the_participant_column(tmp_path):
+    """Windows not partitioned by participant, in no order (written with
+    pyarrow itself, not write_windows): the store still holds read_windows' rows."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    meta, arrays = make_windows(participants=4, trials=2, windows_per_trial=5, seed=2)
+    order = np.random.default_rng(1).permutation(len(meta))
+    columns = {name: pa.array(meta[name].to_numpy()[order])
+               for name in ("participant", "trial", "window", "label")}
+    for name, array in arrays.items():
+        flat = array[order].reshape(len(meta), -1)
+        columns[name] = pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), flat.shape[1])
+    plan = artifacts.plan(tmp_path, "unsorted", "prepare", 1, {})
+
+    def fill(writer):
+        (writer.folder / "windows").mkdir()
+        pq.write_table(pa.table(columns), writer.folder / "windows" / "part-0.parquet",
+                       row_group_size=7)
+        writer.info.update({"modalities": {n: s.to_json() for n, s in MODALITIES.items()}})
+
+    dataset = artifacts.build(plan, fill)
+    expected = read_windows(dataset)
+    with WindowStore.from_dataset(dataset, batch_windows=4) as store:
+        assert store.meta.equals(expected.meta)
+        for name, array in store.read(np.arange(len(store))).items():
+            assert np.array_equal(array, expected.arrays[name])
 
 
 def test_no_step_holds_more_windows_than_its_batch(dataset):
