@@ -64,13 +64,18 @@ def eeg_band_powers(signal: np.ndarray, rate_hz: float) -> tuple[np.ndarray, lis
     return stacked.reshape(signal.shape[0], -1), names
 
 
+def channel_labels(shape: ModalityShape) -> list[str]:
+    """A modality's channels as its feature names call them."""
+    return shape.channel_names or [str(c) for c in range(shape.channels)]
+
+
 def window_features(arrays: Mapping[str, np.ndarray],
                     modalities: Mapping[str, ModalityShape]) -> tuple[np.ndarray, list[str]]:
     """One row of simple features per window, and the features' names."""
     blocks, names = [], []
     for modality, shape in modalities.items():
         signal = np.asarray(arrays[modality], dtype=np.float64)
-        channel_names = shape.channel_names or [str(c) for c in range(shape.channels)]
+        channel_names = channel_labels(shape)
         blocks += [signal.mean(axis=-1), signal.std(axis=-1)]
         names += [f"{modality}.{c}.mean" for c in channel_names]
         names += [f"{modality}.{c}.sd" for c in channel_names]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from husformer.baselines import window_features
+from husformer.baselines import channel_labels, window_features
 from mocas_tools.windows import ModalityShape
 
 # Windows summarised at once.
@@ -28,11 +28,11 @@ CHUNK_WINDOWS = 256
 class WindowSummaries:
     """``features``: (N, F) float64, the baseline's features of every window
     (NaN where a window holds a non-finite value); ``names``: their names;
-    ``columns``: per modality the slices of its per-window channel means and sds."""
+    ``columns``: per modality the columns of its per-window channel means and sds."""
 
     features: np.ndarray
     names: list[str]
-    columns: Mapping[str, tuple[slice, slice]]
+    columns: Mapping[str, tuple[np.ndarray, np.ndarray]]
 
     @classmethod
     def of(cls, source, chunk_windows: int = CHUNK_WINDOWS) -> WindowSummaries:
@@ -67,8 +67,10 @@ class WindowSummaries:
         """(C,), (C,) float64: the mean and sd (ddof 0) of each channel over
         the windows ``rows`` and all their samples, as ``values[rows].mean(axis=(0, 2))``
         and ``.std(axis=(0, 2))`` give them (to rounding)."""
-        means = self.window_means(name)[rows]
-        sds = self.window_sds(name)[rows]
+        rows = np.asarray(rows, dtype=np.int64)
+        mean_columns, sd_columns = self.columns[name]
+        means = self.features[np.ix_(rows, mean_columns)]
+        sds = self.features[np.ix_(rows, sd_columns)]
         mean = means.mean(axis=0)
         # Equal sample counts: the pooled variance is the mean within-window
         # variance plus the variance of the window means.
@@ -87,20 +89,10 @@ def summaries_of(source) -> WindowSummaries:
 
 
 def _columns(names: list[str], modalities: Mapping[str, ModalityShape]
-             ) -> dict[str, tuple[slice, slice]]:
-    """Where window_features put each modality's means and sds: its block
-    starts with C means and C sds, then (EEG) the band powers."""
-    columns, offset = {}, 0
-    for modality, shape in modalities.items():
-        channels = shape.channels
-        means, sds = slice(offset, offset + channels), slice(offset + channels,
-                                                               offset + 2 * channels)
-        if not (names[means.start].startswith(f"{modality}.") and names[means.start].endswith(".mean")
-                and names[sds.start].endswith(".sd")):
-            raise ValueError(f"unexpected feature layout at {names[means.start]!r}")
-        columns[modality] = (means, sds)
-        offset += 2 * channels
-        while offset < len(names) and names[offset].startswith(f"{modality}.") \
-                and names[offset].endswith("_logpower"):
-            offset += 1
-    return columns
+             ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Which of window_features' columns are each modality's channel means and sds."""
+    column = {name: k for k, name in enumerate(names)}
+    return {modality: tuple(np.array([column[f"{modality}.{channel}.{kind}"]
+                                      for channel in channel_labels(shape)])
+                            for kind in ("mean", "sd"))
+            for modality, shape in modalities.items()}

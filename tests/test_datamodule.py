@@ -21,7 +21,8 @@ def test_gathered_batches_equal_per_window_collation():
     labels = torch.randint(0, 3, (50,), generator=generator)
     windows = WindowSet(pd.DataFrame({"label": labels.numpy()}),
                         {name: tensor.numpy() for name, tensor in inputs.items()},
-                        {"bvp": ModalityShape(1, 64, 64.0, []), "eeg": ModalityShape(5, 32, 32.0, [])},
+                        {"bvp": ModalityShape(1, 64, 64.0, []),
+                         "eeg": ModalityShape(5, 32, 32.0, [])},
                         {})
     everything = np.arange(50)
 
