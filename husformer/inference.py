@@ -182,6 +182,37 @@ class Predictor:
         proba = np.atleast_2d(self.predict_proba(window, calibration))
         return pd.DataFrame(proba, columns=self.probability_columns)
 
+    def predict_dataset(self, dataset: Path | str, batch_windows: int = 256) -> pd.DataFrame:
+        """Every window of a prepared dataset (a prepare artifact folder), read
+        from disk a batch at a time (`mocas_tools.window_store`), so that what
+        is held grows with a batch, not with the dataset: one row per window,
+        ``participant``, ``trial``, ``window`` and a ``prob_<class>`` column
+        per class, in `mocas_tools.windows.read_windows`' order. A model
+        trained on per-participant normalisation calibrates each participant
+        on all of their windows in the dataset
+        (`husformer.calibration.by_participant_on_disk`)."""
+        from husformer.calibration import by_participant_on_disk
+        from mocas_tools.window_store import WindowStore
+
+        if not (isinstance(batch_windows, int) and batch_windows >= 1):
+            raise InputError(f"predict_dataset: batch_windows {batch_windows!r}: must be an "
+                             "int >= 1")
+        with WindowStore.from_dataset(dataset, modalities=self.modality_names) as store:
+            source = (by_participant_on_disk(store) if self.normalisation == "participant"
+                      else store)
+            try:
+                # Standardised already (a participant model) or raw (the network's own
+                # statistics): either way what the network takes, as predict_proba gives it.
+                proba = [self._proba(self._arrays(arrays)[0])
+                         for _, arrays in source.chunks(batch_windows)]
+            finally:
+                if source is not store:
+                    source.close()
+            keys = store.meta[["participant", "trial", "window"]].reset_index(drop=True)
+        values = (np.concatenate(proba) if proba
+                  else np.zeros((0, len(self.labels)), dtype=np.float32))
+        return pd.concat([keys, pd.DataFrame(values, columns=self.probability_columns)], axis=1)
+
     def predict(self, window: Mapping[str, Any], calibration=None) -> np.ndarray | int:
         """The most probable class index (0 = labels[0], ...)."""
         proba = self.predict_proba(window, calibration)

@@ -289,3 +289,59 @@ def test_shipped_registry_lists_only_verifiable_files():
         assert entry["kind"] in zoo.KINDS and entry["licence"] and entry["trained_on"]
         zoo.fetch(entry["name"])  # raises on a missing or modified file
     assert os.path.isfile(zoo.zoo_root() / zoo.REGISTRY_FILE)
+
+
+def _tiny_dataset(root, participants=3, windows=7, seed=0):
+    """A prepare artifact of TINY's modalities: ``windows`` windows of each
+    of ``participants`` people, each person's signals on a level of their own."""
+    import pandas as pd
+
+    from mocas_tools import artifacts
+    from mocas_tools.windows import LABELS, ModalityShape, write_windows
+
+    shapes = {m["name"]: ModalityShape(m["channels"], m["samples"], m["rate_hz"],
+                                       [f"{m['name']}{c}" for c in range(m["channels"])])
+              for m in TINY}
+    rng = np.random.default_rng(seed)
+    meta = pd.DataFrame([{"participant": f"P{p + 1:02d}", "trial": 1, "window": w,
+                          "t_start_ns": w * 10**9, "label": w % 3}
+                         for p in range(participants) for w in range(windows)])
+    level = meta["participant"].str[1:].astype(int).to_numpy()[:, None, None]
+    arrays = {m["name"]: (level * 3 + rng.standard_normal((len(meta), m["channels"],
+                                                           m["samples"]))).astype(np.float32)
+              for m in TINY}
+    art = artifacts.plan(root / "datasets", "tiny", "prepare", 1, {"seed": seed})
+
+    def fill(writer):
+        write_windows(writer.folder, meta, arrays, shapes)
+        writer.info.update({"modalities": {n: s.to_json() for n, s in shapes.items()},
+                            "labels": list(LABELS), "windows_kept": len(meta)})
+
+    return artifacts.build(art, fill)
+
+
+@pytest.mark.parametrize("normalisation", ["dataset", "participant"])
+def test_predict_dataset_reads_in_batches_what_predict_proba_gives(tmp_path, normalisation):
+    """predict_dataset, a few windows at a time, gives each window the
+    probabilities predict_proba gives it (a participant model: calibrated on
+    that person's windows), in read_windows' order."""
+    from mocas_tools.windows import read_windows
+
+    dataset = _tiny_dataset(tmp_path)
+    predictor = Predictor(_tiny_model(), backend="torch", normalisation=normalisation)
+    frame = predictor.predict_dataset(dataset, batch_windows=4)
+    windows = read_windows(dataset)
+    assert frame[["participant", "trial", "window"]].astype({"participant": str}).equals(
+        windows.meta[["participant", "trial", "window"]].astype({"participant": str})
+        .reset_index(drop=True))
+    expected = np.empty((len(windows.meta), len(predictor.labels)), dtype=np.float32)
+    participants = windows.meta["participant"].astype(str).to_numpy()
+    for person in np.unique(participants):
+        rows = np.flatnonzero(participants == person)
+        own = {name: array[rows] for name, array in windows.arrays.items()}
+        calibration = predictor.calibrate(own) if normalisation == "participant" else None
+        expected[rows] = predictor.predict_proba(own, calibration=calibration)
+    np.testing.assert_allclose(frame[predictor.probability_columns].to_numpy(), expected,
+                               atol=1e-5)
+    with pytest.raises(InputError, match="batch_windows 0"):
+        predictor.predict_dataset(dataset, batch_windows=0)
