@@ -57,13 +57,15 @@ class APMModule(L.LightningModule):
 
     ``config`` is the network's config as plain values, ``settings`` the
     run's `FitSettings` as plain values (`FitSettings.to_params`),
-    ``focal_alpha`` the per-class focal-loss weights (with ``loss="focal"``).
+    ``focal_alpha`` the per-class focal-loss weights (with ``loss="focal"``),
+    ``class_weights`` the cross entropy's (with ``class_weight="balanced"``).
     ``validated=False`` (the final model, trained on every window) leaves the
     learning rate constant, as there is no validation loss to schedule on.
     """
 
     def __init__(self, architecture: str, config: dict[str, Any], settings: dict[str, Any],
-                 focal_alpha: Sequence[float] | None = None, validated: bool = True):
+                 focal_alpha: Sequence[float] | None = None, validated: bool = True,
+                 class_weights: Sequence[float] | None = None):
         super().__init__()
         run = FitSettings.from_params(dict(settings))
         network = architectures.build(architecture, config)
@@ -72,14 +74,23 @@ class APMModule(L.LightningModule):
             focal_alpha = [float(a) for a in focal_alpha]
             if len(focal_alpha) != classes:
                 raise ValueError(f"focal_alpha needs {classes} values, got {len(focal_alpha)}")
-        self.save_hyperparameters({"architecture": architecture, "config": dict(config),
-                                   "settings": run.to_params(), "focal_alpha": focal_alpha,
-                                   "validated": bool(validated)})
+        hyperparameters = {"architecture": architecture, "config": dict(config),
+                           "settings": run.to_params(), "focal_alpha": focal_alpha,
+                           "validated": bool(validated)}
+        if class_weights is not None:
+            class_weights = [float(w) for w in class_weights]
+            if len(class_weights) != classes:
+                raise ValueError(f"class_weights needs {classes} values, got {len(class_weights)}")
+            # Only when given, so that a default run's checkpoint holds what it held.
+            hyperparameters["class_weights"] = class_weights
+        self.save_hyperparameters(hyperparameters)
         self.fit_settings = run
         self.net = network
         alpha = torch.tensor(focal_alpha, dtype=torch.float32) if focal_alpha else None
         # A buffer (not a plain attribute) so it follows the module to the device.
         self.register_buffer("focal_alpha", alpha, persistent=False)
+        weights = torch.tensor(class_weights, dtype=torch.float32) if class_weights else None
+        self.register_buffer("class_weights", weights, persistent=False)
         # Accuracy is the plain fraction right ("micro"; "macro" would be balanced
         # accuracy); F1 is the macro average over the classes.
         self.val_acc = MulticlassAccuracy(num_classes=classes, average="micro")
@@ -91,13 +102,14 @@ class APMModule(L.LightningModule):
     def _loss(self, logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         if self.fit_settings.loss == "focal":
             return focal_loss(logits, labels, self.focal_alpha, self.fit_settings.focal_gamma)
-        return F.cross_entropy(logits, labels)
+        return F.cross_entropy(logits, labels, weight=self.class_weights)
 
     def _training_loss(self, logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         # Label smoothing only while training: the validation loss stays the
         # plain cross entropy, so checkpoints of different settings compare.
         if self.fit_settings.loss == "ce" and self.fit_settings.label_smoothing > 0:
-            return F.cross_entropy(logits, labels, label_smoothing=self.fit_settings.label_smoothing)
+            return F.cross_entropy(logits, labels, weight=self.class_weights,
+                                   label_smoothing=self.fit_settings.label_smoothing)
         return self._loss(logits, labels)
 
     def augment(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -19,6 +19,7 @@ from mocas_tools.settings import check_settings, check_values, setting
 # How folds are made (husformer.folds).
 SPLITS = ("participant", "window")
 LOSSES = ("ce", "focal")
+CLASS_WEIGHTS = ("none", "balanced")
 OPTIMIZERS = ("adam", "adamw")
 SELECT_BY = ("loss", "f1")
 NORMALISATIONS = ("dataset", "participant")  # husformer.calibration's
@@ -47,6 +48,13 @@ class FitSettings:
     loss: str = setting("ce", "cross entropy, or focal loss (alpha: inverse class frequency)",
                         choices=LOSSES)
     focal_gamma: float = setting(3.0, "focal loss gamma", minimum=0)
+    # For a study whose classes are far from even: with unweighted cross entropy
+    # the lowest validation loss can be a model that calls nearly every window
+    # the majority class (docs/benchmarks.md).
+    class_weight: str = setting("none", "cross entropy's class weights: none, or balanced "
+                                "(each class by the inverse of its training frequency, "
+                                "scikit-learn's 'balanced'), in the training and the "
+                                "validation loss", choices=CLASS_WEIGHTS)
     lr: float = setting(1e-3, "learning rate", above=0)
     lr_factor: float = setting(0.5, "ReduceLROnPlateau factor on the validation loss",
                                above=0, below=1)
@@ -89,6 +97,9 @@ class FitSettings:
         data = sorted(set(self.model_options) & set(DATA_FIELDS))
         if data:
             raise InputError(f"{self.model} options {data}: set by the dataset, not an option")
+        if self.class_weight != "none" and self.loss != "ce":
+            raise InputError(f"--class-weight {self.class_weight} weights the cross entropy; "
+                             f"--loss {self.loss} weights its classes by its own alpha")
 
     def model_values(self) -> dict[str, Any]:
         """The architecture's config overrides this run trains with: its fit
@@ -104,6 +115,8 @@ class FitSettings:
             # The default, left out so that runs from before the setting keep
             # their fingerprints.
             del params["normalisation"]
+        if params["class_weight"] == "none":
+            del params["class_weight"]  # the default, left out for the same reason
         return params
 
     @classmethod

@@ -84,6 +84,18 @@ def _focal_alpha(train_labels: np.ndarray, classes: int) -> list[float]:
     return (inverse / inverse.sum()).tolist()
 
 
+def _balanced_class_weights(train_labels: np.ndarray, classes: int) -> list[float]:
+    """Per-class cross-entropy weights, scikit-learn's "balanced" (n / (classes
+    present x count)); a class absent from the training part keeps weight 1,
+    which no training window reads."""
+    from sklearn.utils.class_weight import compute_class_weight
+
+    present = np.unique(train_labels)
+    weights = np.ones(classes)
+    weights[present] = compute_class_weight("balanced", classes=present, y=train_labels)
+    return weights.tolist()
+
+
 def _drop_noise(record: logging.LogRecord) -> bool:
     return not any(text in str(record.msg) for text in _LIGHTNING_NOISE)
 
@@ -192,14 +204,16 @@ def _module(windows: WindowSet, settings: FitSettings, data, validated: bool = T
     """The LightningModule that trains on ``data``'s (a set-up
     `husformer.datamodule.WindowDataModule`) training part: a new network of
     the run's architecture, normalised and (for the focal loss) weighted by
-    that part."""
+    that part, or for --class-weight balanced)."""
     from husformer.lightning_module import APMModule
 
     config = _window_config(windows, settings)
     focal_alpha = (_focal_alpha(data.train_labels(), len(config["labels"]))
                    if settings.loss == "focal" else None)
+    class_weights = (_balanced_class_weights(data.train_labels(), len(config["labels"]))
+                     if settings.class_weight == "balanced" else None)
     module = APMModule(settings.model, config, settings.to_params(), focal_alpha=focal_alpha,
-                       validated=validated)
+                       validated=validated, class_weights=class_weights)
     module.net.set_normalisation(data.normalisation)
     return module
 

@@ -283,6 +283,53 @@ def test_label_smoothing_and_optimizer_options():
         _module(modality_dropout=1.0)
 
 
+def test_balanced_class_weight_weights_the_cross_entropy_by_the_training_frequencies():
+    import torch
+    import torch.nn.functional as F
+
+    from husformer.training import _balanced_class_weights
+
+    # 6 windows of class 0, 2 of class 1, none of class 2: n / (2 classes x count).
+    weights = _balanced_class_weights(np.array([0, 0, 0, 0, 0, 0, 1, 1]), 3)
+    np.testing.assert_allclose(weights, [8 / 12, 8 / 4, 1.0])
+    plain, inputs, labels = _module()
+    weighted = type(plain)(**{**dict(plain.hparams), "class_weights": [0.5, 1.0, 3.0]})
+    weighted.load_state_dict(plain.state_dict())
+    logits = weighted(inputs)
+    each = F.cross_entropy(logits, labels, reduction="none")
+    w = torch.tensor([0.5, 1.0, 3.0])[labels]
+    # A weighted mean over the batch, in the training and the validation loss.
+    torch.testing.assert_close(weighted._loss(logits, labels), (w * each).sum() / w.sum())
+    torch.testing.assert_close(weighted._training_loss(logits, labels), (w * each).sum() / w.sum())
+    torch.testing.assert_close(plain._loss(logits, labels), each.mean())
+    assert weighted.hparams["class_weights"] == [0.5, 1.0, 3.0]
+    assert "class_weights" not in plain.hparams  # a default run's checkpoint holds what it held
+    with pytest.raises(ValueError, match="class_weights needs 3 values"):
+        type(plain)(**{**dict(plain.hparams), "class_weights": [1.0, 2.0]})
+
+
+def test_class_weight_default_keeps_the_fingerprint_and_refuses_the_focal_loss():
+    from husformer.fit_apm import STAGE, STAGE_VERSION
+    from husformer.settings import FitSettings
+    from mocas_tools.artifacts import fingerprint
+    from mocas_tools.errors import InputError
+
+    inputs = {"dataset": "0" * 12}
+    default = FitSettings().to_params()
+    assert "class_weight" not in default
+    assert FitSettings.from_params(default).to_params() == default
+    # Computed by fit-apm before the setting existed: a default run's artifacts are reused.
+    assert fingerprint(STAGE, STAGE_VERSION, default, inputs) == "22b734428798"
+    balanced = FitSettings(class_weight="balanced").to_params()
+    assert balanced["class_weight"] == "balanced"
+    assert FitSettings.from_params(balanced).class_weight == "balanced"
+    assert fingerprint(STAGE, STAGE_VERSION, balanced, inputs) != "22b734428798"
+    with pytest.raises(InputError, match="--loss focal weights its classes by its own alpha"):
+        FitSettings(loss="focal", class_weight="balanced")
+    with pytest.raises(InputError, match="class_weight"):
+        FitSettings(class_weight="inverse")
+
+
 def test_epoch_weights_average_the_best_epochs_by_the_monitored_score():
     import torch
 
