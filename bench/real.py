@@ -15,7 +15,8 @@ share. Ends with ``real_best_macro_f1=<x>`` (the best row of the first
 dataset's participant folds).
 
     python bench/real.py DATASET [DATASET ...] [--models features,husformer]
-        [--folds 5] [--max-epochs 3] [--loso] [--transfer A B] [--quick]
+        [--folds 5] [--max-epochs 3] [--loss ce] [--class-weight none] [--select-by loss]
+        [--loso] [--transfer A B] [--quick]
 
 This is a benchmark, not a test: docs/benchmarks.md has the figures it
 printed and the commands.
@@ -33,6 +34,7 @@ import pandas as pd
 from common import REPO  # noqa: F401  (puts the repository on sys.path)
 
 from husformer import baselines, calibration, feature_baseline
+from husformer import settings as fit_settings
 from husformer.features import window_set_features
 from husformer.folds import Fold, make_folds
 from mocas_tools.errors import InputError
@@ -98,7 +100,9 @@ def _network(windows: WindowSet, fold: Fold, model: str, normalisation: str, arg
     from husformer.training import train_fold
 
     settings = FitSettings(model=model, max_epochs=args.max_epochs, folds=max(2, args.folds),
-                           normalisation=normalisation, final_model=False, seed=args.seed)
+                           normalisation=normalisation, final_model=False, seed=args.seed,
+                           loss=args.loss, class_weight=args.class_weight,
+                           select_by=args.select_by)
     with tempfile.TemporaryDirectory(prefix="bench-real-") as scratch:
         train_fold(windows, fold, settings, Path(scratch), Hardware(threads=1))
         table = pd.read_parquet(Path(scratch) / "predictions.parquet")
@@ -253,6 +257,13 @@ def main() -> None:
                         help="the feature baseline's classifier")
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--max-epochs", type=int, default=3, help="per network fold")
+    # The networks' fit-apm settings for classes far from even (docs/benchmarks.md).
+    parser.add_argument("--loss", default="ce", choices=fit_settings.LOSSES,
+                        help="the networks' loss (fit-apm --loss)")
+    parser.add_argument("--class-weight", default="none", choices=fit_settings.CLASS_WEIGHTS,
+                        help="the networks' cross-entropy class weights (fit-apm --class-weight)")
+    parser.add_argument("--select-by", default="loss", choices=fit_settings.SELECT_BY,
+                        help="what picks a network fold's epoch (fit-apm --select-by)")
     parser.add_argument("--loso", action="store_true",
                         help="also leave one participant out (models without a network)")
     parser.add_argument("--transfer", nargs=2, metavar=("SOURCE", "TARGET"),
