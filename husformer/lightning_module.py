@@ -81,7 +81,7 @@ class APMModule(L.LightningModule):
             class_weights = [float(w) for w in class_weights]
             if len(class_weights) != classes:
                 raise ValueError(f"class_weights needs {classes} values, got {len(class_weights)}")
-            # Only when given, so that a default run's checkpoint holds what it held.
+            # Only when given, so that a default run's hyperparameters are what they were.
             hyperparameters["class_weights"] = class_weights
         self.save_hyperparameters(hyperparameters)
         self.fit_settings = run

@@ -308,6 +308,31 @@ def test_balanced_class_weight_weights_the_cross_entropy_by_the_training_frequen
         type(plain)(**{**dict(plain.hparams), "class_weights": [1.0, 2.0]})
 
 
+def test_a_fold_weights_its_cross_entropy_by_its_training_part(dataset):
+    import torch
+
+    from husformer.datamodule import WindowDataModule
+    from husformer.folds import make_folds
+    from husformer.settings import FitSettings
+    from husformer.training import _module as fold_module
+
+    windows = read_windows(dataset)
+    fold = make_folds(windows.meta, 3, "participant", seed=0)[0]
+    # Most of the held-out windows relabelled: the weights must not move.
+    relabelled = windows.subset(np.arange(len(windows)))
+    relabelled.meta.loc[relabelled.meta.index[fold.test], "label"] = 0
+    data = WindowDataModule(relabelled, fold.train, fold.val, fold.test, batch_size=8)
+    data.setup("fit")
+    counts = np.bincount(windows.meta["label"].to_numpy()[fold.train], minlength=3)
+    settings = FitSettings(class_weight="balanced", model_options={"width": 10, "layers": 1})
+    module = fold_module(relabelled, settings, data)
+    expected = len(fold.train) / (np.count_nonzero(counts) * counts)
+    torch.testing.assert_close(module.class_weights, torch.tensor(expected, dtype=torch.float32))
+    assert module.focal_alpha is None
+    assert fold_module(windows, FitSettings(model_options={"width": 10, "layers": 1}),
+                       data).class_weights is None
+
+
 def test_class_weight_default_keeps_the_fingerprint_and_refuses_the_focal_loss():
     from husformer.fit_apm import STAGE, STAGE_VERSION
     from husformer.settings import FitSettings
