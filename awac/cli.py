@@ -158,21 +158,8 @@ def add_settings_options(parser, settings_class: type, prefix: str = "",
             continue
         default = defaults.get(field.name, default_of(field))
         required = default is dataclasses.MISSING
-        help_text = info["help"]
-        if not required and not _SAYS_DEFAULT.search(help_text):
-            help_text = f"{help_text} (default: {shown_default(default)})"
-        options: dict[str, Any] = {"default": argparse.SUPPRESS, "help": help_text}
-        if kind.kind is bool:
-            options["action"] = argparse.BooleanOptionalAction
-        else:
-            options["type"] = kind.kind
-            allowed = choices.get(field.name, info["choices"])
-            if allowed:
-                options["choices"] = tuple(allowed)
-            else:
-                options["metavar"] = info["metavar"] or field.name.upper()
-            if kind.many:
-                options["nargs"] = "+"
+        options = _argument_options(field.name, info, kind, default, required,
+                                    choices.get(field.name, info["choices"]))
         dest = f"{prefix}{field.name}"
         if info["positional"]:
             if not required:
@@ -187,6 +174,27 @@ def add_settings_options(parser, settings_class: type, prefix: str = "",
             parser.add_argument(option_name(field.name, prefix, info["flag"]), **options)
         dests.append(dest)
     return dests
+
+
+def _argument_options(name: str, info: Mapping[str, Any], kind, default: Any, required: bool,
+                      allowed: Iterable[Any] | None) -> dict[str, Any]:
+    """argparse's keywords for one setting: its help with the default said
+    once, its type (or a --x/--no-x flag) and its choices or metavar."""
+    help_text = info["help"]
+    if not required and not _SAYS_DEFAULT.search(help_text):
+        help_text = f"{help_text} (default: {shown_default(default)})"
+    options: dict[str, Any] = {"default": argparse.SUPPRESS, "help": help_text}
+    if kind.kind is bool:
+        options["action"] = argparse.BooleanOptionalAction
+        return options
+    options["type"] = kind.kind
+    if allowed:
+        options["choices"] = tuple(allowed)
+    else:
+        options["metavar"] = info["metavar"] or name.upper()
+    if kind.many:
+        options["nargs"] = "+"
+    return options
 
 
 def settings_values(settings_class: type, args: argparse.Namespace, prefix: str = ""
