@@ -18,6 +18,7 @@ configuration through ``husformer.load_pretrained``'s default backend.
     python bench/apm.py --quick    # fewer repetitions
     python bench/apm.py --training-only  # the training loops alone
     python bench/apm.py --adam loop      # one Adam for both sides: loop, foreach or fused
+    python bench/apm.py --training-only --clock cpu  # training timed by this thread's CPU time
 
 By default each side trains with its own code's optimiser: ours with
 fit-apm's (`husformer.lightning_module.make_optimiser`: Adam, foreach), the
@@ -60,8 +61,11 @@ def _windows(batch: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def _timed_rounds(calls: dict[str, Callable[[], object]], rounds: int, per_round: int,
-                  warmup: int) -> dict[str, list[float]]:
-    """Seconds per call of each function, interleaved round by round."""
+                  warmup: int, clock: Callable[[], float] = time.perf_counter
+                  ) -> dict[str, list[float]]:
+    """Seconds per call of each function, interleaved round by round, by
+    ``clock`` (wall time, or time.thread_time: on a shared machine the CPU
+    time of this one-threaded process leaves out the time others run)."""
     for call in calls.values():
         for _ in range(warmup):
             call()
@@ -69,9 +73,9 @@ def _timed_rounds(calls: dict[str, Callable[[], object]], rounds: int, per_round
     for _ in range(rounds):
         for name, call in calls.items():
             for _ in range(per_round):
-                start = time.perf_counter()
+                start = clock()
                 call()
-                timings[name].append(time.perf_counter() - start)
+                timings[name].append(clock() - start)
     return timings
 
 
@@ -149,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
                              "implementation for both sides")
     parser.add_argument("--training-only", action="store_true",
                         help="measure the training loops only")
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="time the training loops by wall time or by this thread's CPU "
+                             "time (steadier on a loaded machine)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -196,10 +203,11 @@ def main(argv: list[str] | None = None) -> int:
         reference_train,
         torch.optim.Adam(reference_train.parameters(), lr=1e-3, **(one_adam or {})),
         lambda: reference_train(*ordered), labels)
-    training = _timed_rounds(train_calls, train_rounds, train_per_round, warmup=2)
+    clock = time.thread_time if args.clock == "cpu" else time.perf_counter
+    training = _timed_rounds(train_calls, train_rounds, train_per_round, warmup=2, clock=clock)
 
     print()
-    print(f"{'training (batch 64)':<22}{'win/s':>9}   (Adam: {args.adam})")
+    print(f"{'training (batch 64)':<22}{'win/s':>9}   (Adam: {args.adam}, clock: {args.clock})")
     train_rate = {name: TRAIN_BATCH / statistics.median(values) for name, values in training.items()}
     for name, rate in train_rate.items():
         print(f"{name:<22}{rate:>9.0f}")
