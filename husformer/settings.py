@@ -14,7 +14,7 @@ from typing import Any
 
 from husformer import architectures
 from mocas_tools.errors import InputError
-from mocas_tools.settings import check_settings, check_values, setting
+from mocas_tools.settings import SettingError, check_settings, check_values, setting
 
 # How folds are made (husformer.folds).
 SPLITS = ("participant", "window")
@@ -98,8 +98,9 @@ class FitSettings:
         if data:
             raise InputError(f"{self.model} options {data}: set by the dataset, not an option")
         if self.class_weight != "none" and self.loss != "ce":
-            raise InputError(f"--class-weight {self.class_weight} weights the cross entropy; "
-                             f"--loss {self.loss} weights its classes by its own alpha")
+            raise SettingError("class_weight", self.class_weight,
+                               f"weights the cross entropy; loss {self.loss} weights its "
+                               "classes by its own alpha")
 
     def model_values(self) -> dict[str, Any]:
         """The architecture's config overrides this run trains with: its fit

@@ -16,6 +16,7 @@ import pytest
 from fixtures import FAST, FAST_RUN, MODALITIES, make_dataset, make_windows
 
 from mocas_tools import artifacts
+from mocas_tools.settings import SettingError
 from mocas_tools.windows import read_windows
 
 
@@ -307,7 +308,8 @@ def test_class_weight_default_keeps_the_fingerprint_and_refuses_the_focal_loss()
     assert balanced["class_weight"] == "balanced"
     assert FitSettings.from_params(balanced).class_weight == "balanced"
     assert fingerprint(STAGE, STAGE_VERSION, balanced, inputs) != "22b734428798"
-    with pytest.raises(InputError, match="--loss focal weights its classes by its own alpha"):
+    with pytest.raises(SettingError, match="class_weight 'balanced': weights the cross entropy; "
+                                           "loss focal weights its classes by its own alpha"):
         FitSettings(loss="focal", class_weight="balanced")
     with pytest.raises(InputError, match="class_weight"):
         FitSettings(class_weight="inverse")
