@@ -9,6 +9,12 @@ a reader's output with the numbers and times put in.
   deduced as the previous plus 1 / nominal_srate), ClockOffset chunks,
   Boundary chunks and a StreamFooter. The tests check it against pyxdf.
 - EDF, EDF+ (annotations), BDF, BDF+: pyedflib's writer (EDFlib).
+- EDF+D and BDF+D (discontinuous), which EDFlib does not write:
+  `write_edf_discontinuous`, a writer following the EDF+ specification
+  (edfplus.info/specs/edfplus.html): the 256-byte header, 256 bytes of fields
+  per signal, data records of little-endian int16 (BDF: 24-bit) samples and an
+  "EDF Annotations" signal whose first TAL in each record, ``+onset\x14\x14``,
+  is that record's start.
 - BIDS physiology: ``*_physio.tsv.gz`` (no header row) with its JSON sidecar
   (SamplingFrequency, StartTime, Columns), ``*_events.tsv`` and a
   ``*_scans.tsv`` giving the scan's acq_time, per the BIDS specification.
@@ -220,6 +226,80 @@ def write_edf(path: Path, signals: list[EdfSignal], kind: str = "edf+",
 
 
 EDF_ANNOTATIONS = [(2.0, 5.0, "task easy"), (8.0, -1, "probe"), (10.0, 6.0, "task hard")]
+
+
+
+@dataclass
+class EdfDiscontinuous:
+    path: Path
+    onsets: list[float]            # each data record's start, s after the header's start
+    record_seconds: int
+    digital: list[np.ndarray]      # per signal the digital samples written, records in order
+    scaling: list[tuple[float, float, int, int]]  # per signal physical min, max, digital min, max
+
+
+def _field(text: object, width: int) -> bytes:
+    return str(text).encode("ascii").ljust(width)[:width]
+
+
+def write_edf_discontinuous(path: Path, signals: list[EdfSignal], onsets: list[float],
+                            record_seconds: int = 4,
+                            annotations: list[tuple[float, float, str]] = (),
+                            reserved: str = "EDF+D") -> EdfDiscontinuous:
+    """An EDF+D (or, with ``reserved`` "BDF+D", a 24-bit BDF+D) file of ``signals``,
+    ``len(onsets)`` data records of ``record_seconds`` each, record r starting at
+    onsets[r]; an annotation goes in the last record starting at or before it."""
+    bdf = reserved.startswith("BDF")
+    sample_bytes, bits = (3, 23) if bdf else (2, 15)
+    records = len(onsets)
+    annotation_bytes = 120
+    labels = [s.label for s in signals] + [("BDF" if bdf else "EDF") + " Annotations"]
+    per_record = [s.rate * record_seconds for s in signals]
+    scaling, digital = [], []
+    for s in signals:
+        low, high = float(np.floor(s.values.min())) - 1, float(np.ceil(s.values.max())) + 1
+        scaling.append((low, high, -(1 << bits), (1 << bits) - 1))
+        digital.append(np.round((s.values - low) / (high - low) * ((1 << (bits + 1)) - 1)
+                                - (1 << bits)).astype(np.int64))
+    spr = per_record + [annotation_bytes // sample_bytes]
+    fields = {
+        "label": [_field(label, 16) for label in labels],
+        "transducer": [_field("", 80)] * len(labels),
+        "dimension": [_field(s.dimension, 8) for s in signals] + [_field("", 8)],
+        "physical_min": [_field(f"{low:g}", 8) for low, _, _, _ in scaling] + [_field(-1, 8)],
+        "physical_max": [_field(f"{high:g}", 8) for _, high, _, _ in scaling] + [_field(1, 8)],
+        "digital_min": [_field(dmin, 8) for _, _, dmin, _ in scaling + [(0, 0, -(1 << bits), 0)]],
+        "digital_max": [_field(dmax, 8) for *_, dmax in scaling + [(0, 0, 0, (1 << bits) - 1)]],
+        "prefilter": [_field("", 80)] * len(labels),
+        "samples_per_record": [_field(count, 8) for count in spr],
+        "reserved": [_field("", 32)] * len(labels),
+    }
+    header = b"\xffBIOSEMI" if bdf else _field("0", 8)
+    header += _field("X X X X", 80) + _field("Startdate 14-MAY-2024 X X X", 80)
+    header += _field(EDF_START.strftime("%d.%m.%y"), 8) + _field(EDF_START.strftime("%H.%M.%S"), 8)
+    header += _field(256 * (len(labels) + 1), 8) + _field(reserved, 44)
+    header += _field(records, 8) + _field(record_seconds, 8) + _field(len(labels), 4)
+    header += b"".join(b"".join(column) for column in fields.values())
+    body = bytearray()
+    for record, onset in enumerate(onsets):
+        for values, count in zip(digital, per_record):
+            chunk = values[record * count:(record + 1) * count]
+            if bdf:
+                little = (chunk & 0xFFFFFF).astype("<u4").view("u1").reshape(-1, 4)
+                body += little[:, :3].tobytes()
+            else:
+                body += chunk.astype("<i2").tobytes()
+        tals = f"+{onset:g}\x14\x14\x00"
+        for at, duration, text in annotations:
+            if record == max([r for r, start in enumerate(onsets) if start <= at], default=0):
+                lasting = f"\x15{duration:g}" if duration >= 0 else ""
+                tals += f"+{at:g}{lasting}\x14{text}\x14\x00"
+        tals = tals.encode("utf-8")
+        assert len(tals) <= annotation_bytes
+        body += tals.ljust(annotation_bytes, b"\x00")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(header + bytes(body))
+    return EdfDiscontinuous(path, list(onsets), record_seconds, digital, scaling)
 
 
 # ---------------------------------------------------------------- BIDS physio

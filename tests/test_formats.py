@@ -398,9 +398,26 @@ def test_bad_edf_files_are_one_line_refusals(tmp_path):
     assert source_for(good).name == "edf"
     data = bytearray(good.read_bytes())
     assert data[192:197] == b"EDF+C"
+
+
+def test_a_pyedflib_written_edf_plus_marked_discontinuous_reads_as_pyedflib_reads_it(tmp_path):
+    # EDFlib writes no EDF+D, but its EDF+C with the reserved field set to EDF+D is one
+    # without gaps: our EDF+D reader's scaling, times and annotations against EDFlib's.
+    continuous = write_edf(tmp_path / "c.edf", edf_signals(seconds=5), "edf+", EDF_ANNOTATIONS)
+    data = bytearray(continuous.read_bytes())
     data[192:197] = b"EDF+D"
-    (tmp_path / "gaps.edf").write_bytes(bytes(data))
-    one_line_refusal(lambda: read_recording(tmp_path / "gaps.edf"), "discontinuous recording")
+    (tmp_path / "d.edf").write_bytes(bytes(data))
+    expected, read = read_recording(continuous), read_recording(tmp_path / "d.edf")
+    assert list(read.topics) == list(expected.topics)
+    for name, topic in expected.topics.items():
+        np.testing.assert_array_equal(read.topics[name].log_time_ns, topic.log_time_ns)
+        np.testing.assert_array_equal(read.topics[name].values, topic.values)
+    marks, expected_marks = (recording_markers(path)["EDF Annotations"]
+                             for path in (tmp_path / "d.edf", continuous))
+    assert marks.labels == expected_marks.labels == [text for _, _, text in EDF_ANNOTATIONS]
+    np.testing.assert_array_equal(marks.onset_ns, expected_marks.onset_ns)
+    np.testing.assert_array_equal(marks.duration_ns, expected_marks.duration_ns)
+    assert any(note.startswith("EDF+D;") for note in read.notes)
 
 
 # ---------------------------------------------------------------- BIDS physio

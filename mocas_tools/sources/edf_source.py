@@ -12,12 +12,9 @@ wall-clock reading (a lab in another zone gives its trials in the same
 convention). EDF+ annotations (onset, duration, text) are a marker stream
 ``EDF Annotations`` (a topic of no values, one message per annotation).
 EDF+D and BDF+D (discontinuous: data records with gaps between them) are
-refused in one line before pyedflib opens them: EDFlib, which pyedflib
-wraps, does not read them (its own refusal is "the file is discontinuous"),
-and no reader here gives each data record's own start (MNE reads them as if
-continuous, each sample then at a wrong time), so their samples would have
-no true times. EDFbrowser's EDF+D to EDF+C converter splits such a file at
-its gaps into files that are read.
+read by edf_discontinuous (EDFlib does not read them, MNE reads them as if
+continuous): each data record's samples at that record's own start, so a gap
+between records stays a gap in the samples' times.
 
 Types, as ``awac inspect`` shows them: ``edf/signal`` (``bdf/signal``) and
 ``edf/annotations``. A spec names signals by label through ``columns``.
@@ -39,6 +36,7 @@ from mocas_tools.errors import InputError
 from mocas_tools.limits import check_rate, finite_float32, seconds_to_ns, shown
 from mocas_tools.sources import DecodedTopic, ReadOptions, Recording, RecordingInfo, wanted_keys
 from mocas_tools.sources.csv_source import sample_times_ns
+from mocas_tools.sources.edf_discontinuous import DiscontinuousEdf, is_discontinuous
 from mocas_tools.sources.markers import MarkerStream, marker_topic
 from mocas_tools.sources.naming import unique_names
 
@@ -81,6 +79,13 @@ def _c_stdout_silenced() -> Iterator[None]:
         os.close(quiet)
 
 
+def _open(path: Path) -> _EdfFile | DiscontinuousEdf:
+    """The file by pyedflib, or an EDF+D/BDF+D one (which EDFlib refuses) by our own reader."""
+    if is_discontinuous(_reserved_field(path)):
+        return DiscontinuousEdf(path)
+    return _EdfFile(path)
+
+
 class _EdfFile:
     """An open EDF/BDF file: its header, signals and annotations."""
 
@@ -88,12 +93,6 @@ class _EdfFile:
         import pyedflib
 
         self.path = path
-        reserved = _reserved_field(path)
-        if reserved.startswith(("EDF+D", "BDF+D")):
-            raise InputError(f"{path}: a discontinuous recording ({reserved[:5]}), which "
-                             "EDFlib (pyedflib) does not read and no reader here times by its "
-                             "data records' starts; convert it to EDF+C (EDFbrowser's EDF+D "
-                             "to EDF+C converter splits it at its gaps)")
         try:
             with _c_stdout_silenced():
                 self.reader = pyedflib.EdfReader(str(path))
@@ -161,7 +160,7 @@ def read_edf(path: Path | str, topics: Collection[str] | None = None) -> Recordi
     """The file's signals (only ``topics`` when given) and its annotations."""
     path = Path(path)
     wanted = wanted_keys(topics)
-    with _EdfFile(path) as edf:
+    with _open(path) as edf:
         start = edf.start_ns()
         names = edf.signal_names()
         result = {name: edf.signal(index, name, start) for index, name in enumerate(names)
@@ -197,11 +196,11 @@ class EdfSource:
     def describe(self, path: Path) -> RecordingInfo:
         from mocas_tools.sources.summary import info_from_recording
 
-        with _EdfFile(path) as edf:
+        with _open(path) as edf:
             storage = edf.file_type
         return info_from_recording(read_edf(path), storage, "none")
 
     def markers(self, path: Path) -> dict[str, MarkerStream]:
-        with _EdfFile(path) as edf:
+        with _open(path) as edf:
             annotations = edf.annotations(edf.start_ns())
         return {} if annotations is None else {ANNOTATIONS: annotations}
