@@ -21,8 +21,9 @@ import pyedflib
 import pyxdf
 from formats_fixtures import (BIDS_ACQ_NS, BIDS_START_TIME, EDF_ANNOTATIONS, EDF_START_NS,
                               EEG_OFFSET, NS, OPENBCI_START_NS, OPENBCI_START_S, XDF_T0,
-                              XdfStream, edf_signals, java_double, lab_xdf_streams,
-                              write_bids_physio, write_edf, write_openbci_txt, write_xdf)
+                              EdfDiscontinuous, XdfStream, edf_signals, java_double,
+                              lab_xdf_streams, write_bids_physio, write_edf,
+                              write_edf_discontinuous, write_openbci_txt, write_xdf)
 from fixtures import by_name, inspect_json
 
 from awac.cli import main
@@ -418,6 +419,103 @@ def test_a_pyedflib_written_edf_plus_marked_discontinuous_reads_as_pyedflib_read
     np.testing.assert_array_equal(marks.onset_ns, expected_marks.onset_ns)
     np.testing.assert_array_equal(marks.duration_ns, expected_marks.duration_ns)
     assert any(note.startswith("EDF+D;") for note in read.notes)
+
+
+# Three data records of 4 s, the third after a gap of 3.5 s.
+EDFD_ONSETS = [0.0, 4.0, 11.5]
+
+
+def _edfd_written(written: EdfDiscontinuous, index: int, rate: int):
+    """Signal ``index``'s physical values and times as written: the EDF+ specification's
+    linear map of the digital samples, sample j of record r at start + onset_r + j / rate."""
+    low, high, dmin, dmax = written.scaling[index]
+    values = low + (written.digital[index] - dmin) * (high - low) / (dmax - dmin)
+    per_record = rate * written.record_seconds
+    times = EDF_START_NS + np.concatenate([
+        round(onset * NS) + np.arange(per_record) * (NS // rate) for onset in written.onsets])
+    return values, times
+
+
+@pytest.mark.parametrize("reserved", ["EDF+D", "BDF+D"])
+def test_edf_plus_d_inspects_and_reads_each_record_at_its_onset(tmp_path, capsys, reserved):
+    signals = edf_signals(seconds=12)
+    written = write_edf_discontinuous(tmp_path / f"gaps.{reserved[:3].lower()}", signals,
+                                      EDFD_ONSETS, annotations=EDF_ANNOTATIONS,
+                                      reserved=reserved)
+    entry, topics = inspected(capsys, written.path)
+    assert list(topics) == [s.label for s in signals] + ["EDF Annotations"]
+    assert entry["storage"] == reserved
+    recording = read_recording(written.path)
+    for index, signal in enumerate(signals):
+        values, times = _edfd_written(written, index, signal.rate)
+        topic = recording.topics[signal.label]
+        assert topics[signal.label]["count"] == len(signal.values) == len(topic)
+        assert topics[signal.label]["type"] == f"{reserved[:3].lower()}/signal"
+        # inspect's rate is (count - 1) over the first-to-last span: the gap is in it.
+        span_ns = times[-1] - times[0]
+        assert topics[signal.label]["rate_hz"] == pytest.approx((len(times) - 1) * NS / span_ns)
+        assert topics[signal.label]["rate_hz"] < signal.rate * 0.8
+        np.testing.assert_array_equal(topic.log_time_ns, times)
+        np.testing.assert_allclose(topic.values[:, 0], values, rtol=1e-6, atol=1e-4)
+        step = (signal.values.max() - signal.values.min() + 4) / 2 ** (
+            24 if reserved.startswith("BDF") else 16)
+        np.testing.assert_allclose(topic.values[:, 0], signal.values, atol=step)
+    gap = recording.topics["Resp chest"].log_time_ns
+    assert gap[256] - gap[255] == round(3.5 * NS) + NS // 32
+    marks = recording_markers(written.path)["EDF Annotations"]
+    assert marks.labels == [text for _, _, text in EDF_ANNOTATIONS]
+    np.testing.assert_array_equal(marks.onset_ns, [EDF_START_NS + round(onset * NS)
+                                                   for onset, _, _ in EDF_ANNOTATIONS])
+    np.testing.assert_array_equal(marks.duration_ns, [round(d * NS) if d >= 0 else -1
+                                                      for _, d, _ in EDF_ANNOTATIONS])
+    assert "3 data records of 4 s, 1 gaps between them (3.5 s in all)" in " ".join(
+        recording.notes)
+
+
+@pytest.mark.parametrize("reserved", ["EDF+C", "BDF+C"])
+def test_the_edf_plus_d_reader_reads_the_writers_continuous_file_as_pyedflib(tmp_path,
+                                                                            reserved):
+    # The same writer's file without gaps, marked continuous, goes to pyedflib; our
+    # EDF+D reader, given it directly, must read the same samples at the same times.
+    from mocas_tools.sources.edf_discontinuous import DiscontinuousEdf
+
+    signals = edf_signals(seconds=12)
+    written = write_edf_discontinuous(tmp_path / f"c.{reserved[:3].lower()}", signals,
+                                      [0.0, 4.0, 8.0], reserved=reserved)
+    expected = read_recording(written.path)
+    assert any(note.startswith(reserved[:4] + ";") for note in expected.notes)  # pyedflib's
+    with pyedflib.EdfReader(str(written.path)) as reference:
+        samples = [reference.readSignal(index) for index in range(len(signals))]
+    with DiscontinuousEdf(written.path) as ours:
+        start = ours.start_ns()
+        for index, signal in enumerate(signals):
+            topic = ours.signal(index, signal.label, start)
+            np.testing.assert_array_equal(topic.values[:, 0], samples[index].astype(np.float32))
+            np.testing.assert_array_equal(topic.log_time_ns,
+                                          expected.topics[signal.label].log_time_ns)
+
+
+def test_edf_plus_d_windows_inside_one_record_are_its_samples(tmp_path):
+    folder = tmp_path / "rec"
+    written = write_edf_discontinuous(folder / "night.edf", edf_signals(seconds=12),
+                                      EDFD_ONSETS)
+    start, end = EDF_START_NS + 12 * NS, EDF_START_NS + 15 * NS  # inside record 3
+    trials_csv(folder, [(written.path.name, start, end)])
+    windows = run(folder, tmp_path / "root", EDF_SPEC, 256.0)
+    assert len(windows) == 3
+    (eeg_a, eeg_times), (eeg_b, _), (resp, resp_times) = (
+        _edfd_written(written, index, rate) for index, rate in enumerate((256, 256, 32)))
+    eeg = np.stack([eeg_a, eeg_b], axis=1)
+    np.testing.assert_allclose(windows_as_samples(windows, "eeg", 2),
+                               samples_in(eeg_times, eeg, start, end), rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(windows_as_samples(windows, "resp", 1),
+                               samples_in(resp_times, resp[:, None], start, end),
+                               rtol=1e-6, atol=1e-4)
+    reading = read_recording(written.path)
+    np.testing.assert_array_equal(
+        windows_as_samples(windows, "resp", 1),
+        samples_in(reading.topics["Resp chest"].log_time_ns,
+                   reading.topics["Resp chest"].values, start, end))
 
 
 # ---------------------------------------------------------------- BIDS physio

@@ -194,8 +194,8 @@ class DiscontinuousEdf:
         other annotation: (onset, duration, text)."""
         onsets = np.empty(self._record_count, np.int64)
         markers = []
-        duration_ns = int(seconds_to_ns(self.record_duration, str(self.path),
-                                        "data record duration"))
+        duration_ns = self._record_ns = int(seconds_to_ns(
+            self.record_duration, str(self.path), "data record duration"))
         for record in range(self._record_count):
             for position, signal in enumerate(self._annotation_signals):
                 tals = self._tals(record, signal)
@@ -223,6 +223,14 @@ class DiscontinuousEdf:
 
     def __exit__(self, *exc) -> None:
         self._records = None  # the memory map closes with its last reference
+
+    def gaps_note(self) -> str:
+        """The data records and the gaps between them, for the recording's notes."""
+        ends = self._onsets_ns[:-1] + self._record_ns
+        gaps = (self._onsets_ns[1:] - ends) / NS
+        return (f"{self._record_count} data records of {self.record_duration:g} s, "
+                f"{int((gaps > 0).sum())} gaps between them ({gaps.sum():g} s in all), "
+                "kept in the samples' times")
 
     def start_ns(self) -> int:
         return self._start_ns

@@ -176,6 +176,8 @@ def read_edf(path: Path | str, topics: Collection[str] | None = None) -> Recordi
         clock = datetime.fromtimestamp(seconds, UTC).strftime("%Y-%m-%dT%H:%M:%S")
         notes = [f"{edf.file_type}; start {clock}.{fraction:09d} (the header's clock, "
                  "read as UTC)"]
+        if isinstance(edf, DiscontinuousEdf):
+            notes.append(edf.gaps_note())
     return Recording(path, "edf", result, available, [str(path)], notes)
 
 
