@@ -17,7 +17,7 @@ import pytest
 from fixtures import PEAK_RSS_BYTES, READ_AND_REPORT, run_child
 
 from formats_fixtures import (chunk, edf_signals, varlen, write_bids_physio, write_edf,
-                              write_openbci_txt)
+                              write_edf_discontinuous, write_openbci_txt)
 from mocas_tools.decode import TopicPayloads, decode_topic
 from mocas_tools.errors import InputError
 from mocas_tools.ros2_definitions import definition_text
@@ -336,6 +336,77 @@ def test_a_physical_range_at_float32s_edge_reads_finite(tmp_path):
     assert np.isfinite(values).all() and np.abs(values).max() > 1e37
 
 
+
+def edfd_with(tmp: Path, replace: tuple[bytes, bytes] = (b"", b""), onsets=(0.0, 4.0, 11.5),
+              signal_fields: dict[str, str] = {}, file_fields: dict[str, str] = {},
+              keep: int = 0) -> Path:
+    """An EDF+D (the spec writer's, three records) with ``replace`` done once in its bytes
+    (the new bytes as long as the old), header fields (of signal 0) set, ``keep`` bytes
+    cut off its end."""
+    signals = edf_signals(seconds=4 * len(onsets))[:2]
+    data = bytearray(write_edf_discontinuous(tmp / "good.edf", signals, list(onsets),
+                                             annotations=[(1.0, 2.0, "task")]).path.read_bytes())
+    old, new = replace
+    if old:
+        assert len(new) <= len(old)
+        at = data.index(old)
+        data[at:at + len(old)] = new.ljust(len(old), b"\x00")
+    count = int(data[252:256])
+    for name, text in signal_fields.items():
+        offset = 256
+        for field, width in EDF_SIGNAL_FIELDS.items():
+            if field == name:
+                data[offset:offset + width] = text.encode().ljust(width)
+            offset += width * count
+    for name, text in file_fields.items():
+        offset, width = EDF_FILE_FIELDS[name]
+        data[offset:offset + width] = text.encode().ljust(width)
+    return write(tmp / "hostile.edf", bytes(data[:len(data) - keep]))
+
+
+PAD = b"\x00" * 30
+HOSTILE_EDFD = {
+    "a truncated record": (dict(keep=100), "the file has"),
+    "an onset going back": (dict(onsets=(0.0, 4.0, 2.0)),
+                            "data record 2 starts at 2 s, before data record 1 ends (8 s)"),
+    "overlapping records": (dict(onsets=(0.0, 3.0, 9.0)), "before data record 0 ends"),
+    "a TAL without onset": (dict(replace=(b"+4\x14\x14\x00", b"4\x14\x14\x00")),
+                            "has no onset"),
+    "a TAL without its end": (dict(replace=(b"+4\x14\x14\x00", b"+4\x14\x00")),
+                              "is not onset"),
+    "a first TAL that keeps no time": (dict(replace=(b"+4\x14\x14\x00\x00",
+                                                     b"+4\x14x\x14\x00")),
+                                       "no time-keeping TAL"),
+    "an onset of 10^25 s": (dict(replace=(b"+4\x14\x14\x00" + PAD,
+                                          b"+" + b"9" * 25 + b"\x14\x14\x00")),
+                            "is not a finite number of seconds"),
+    "a samples-per-record mismatch": (dict(signal_fields={"samples_per_record": "1000"}),
+                                      "the file has"),
+    "10^8 samples per record": (dict(signal_fields={"samples_per_record": "99999999"}),
+                                "the file has"),
+    "10^8 records": (dict(file_fields={"records": "99999999"}), "the file has"),
+    "no records": (dict(file_fields={"records": "0"}), "number of data records 0"),
+    "a record count that is no number": (dict(file_fields={"records": "many"}),
+                                         "number of data records 'many' is not a number"),
+    "record duration 0": (dict(file_fields={"record_duration": "0"}),
+                          "data record duration 0"),
+    "record duration nan": (dict(file_fields={"record_duration": "nan"}), "is not finite"),
+    "10^4 signals": (dict(file_fields={"signals": "9999"}), "9999 signals do not fit"),
+    "a header size that is not the header's": (dict(file_fields={"header_bytes": "99999"}),
+                                               "header size 99999"),
+    "physical min equal to max": (
+        dict(signal_fields={"physical_min": "5", "physical_max": "5"}), "physical minimum"),
+    "physical max inf": (dict(signal_fields={"physical_max": "inf"}), "is not finite"),
+    "digital min above max": (dict(signal_fields={"digital_min": "40000"}), "digital range"),
+    "physical max 1e300": (dict(signal_fields={"physical_max": "1e300"}),
+                           "outside float32's range"),
+    "no annotation signal": (dict(replace=(b"EDF Annotations", b"EDF Annotation_")),
+                             "no EDF Annotations signal"),
+    "a start date that is no date": (dict(replace=(b"14.05.24", b"32.13.24")),
+                                     "is not dd.mm.yy hh.mm.ss"),
+}
+
+
 # ---------------------------------------------------------------- BIDS physio
 
 def _bids(tmp: Path, sidecar: dict | None = None, sidecar_text: str | None = None,
@@ -524,6 +595,8 @@ def test_a_repeated_csv_time_is_kept_for_the_alignment_to_count_as_a_duplicate(t
 HOSTILE_RECORDINGS = {
     **{f"edf: {name}": (lambda tmp, fields=fields: edf_with(tmp, **fields), message)
        for name, (fields, message) in HOSTILE_EDF.items()},
+    **{f"edf+d: {name}": (lambda tmp, fields=fields: edfd_with(tmp, **fields), message)
+       for name, (fields, message) in HOSTILE_EDFD.items()},
     **{f"bids: {name}": case for name, case in HOSTILE_BIDS.items()},
     **{f"openbci: {name}": (lambda tmp, fields=fields: openbci_with(tmp, **fields), message)
        for name, (fields, message) in HOSTILE_OPENBCI.items()},

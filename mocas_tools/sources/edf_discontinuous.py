@@ -73,12 +73,14 @@ class DiscontinuousEdf:
         return InputError(f"{self.path}: not a readable EDF+D file ({what})")
 
     def _number(self, text: bytes, what: str, kind=float):
+        """A header field's number (``kind``: int or float), refused unless one, finite."""
+        field = text.decode("ascii", "replace").strip()
         try:
-            value = kind(text.decode("ascii").strip())
-        except (UnicodeDecodeError, ValueError):
-            raise self._refuse(f"{what} {shown(text.strip())} is not a number") from None
+            value = kind(field)
+        except ValueError:
+            raise self._refuse(f"{what} {shown(field)} is not a number") from None
         if not np.isfinite(value):
-            raise self._refuse(f"{what} {shown(text.strip())} is not finite")
+            raise self._refuse(f"{what} {shown(field)} is not finite")
         return value
 
     def _parse_header(self, handle, size: int) -> None:
@@ -214,6 +216,8 @@ class DiscontinuousEdf:
                 raise self._refuse(
                     f"data record {record} starts at {onsets[record] / NS:g} s, before data "
                     f"record {record - 1} ends ({(onsets[record - 1] + duration_ns) / NS:g} s)")
+        if self._start_ns + int(onsets[-1]) + duration_ns >= 2**63:
+            raise self._refuse(f"data record {self._record_count - 1} ends past int64 ns")
         return onsets, markers
 
     # ------------------------------------------------------------- the reader interface
