@@ -263,11 +263,9 @@ EDF_FILE_FIELDS = {"records": (236, 8), "record_duration": (244, 8), "signals": 
                    "header_bytes": (184, 8)}
 
 
-def edf_with(tmp: Path, signal_fields: dict[str, str] = {}, file_fields: dict[str, str] = {},
-             keep: float = 1.0) -> Path:
-    """A pyedflib-written EDF whose header fields (of signal 0) are set as given."""
-    good = write_edf(tmp / "good.edf", edf_signals(seconds=4), kind="edf")
-    data = bytearray(good.read_bytes())
+def _set_edf_fields(data: bytearray, signal_fields: dict[str, str],
+                    file_fields: dict[str, str]) -> None:
+    """An EDF's header fields (of signal 0) set as given, in place."""
     signals = int(data[252:256])
     for name, text in signal_fields.items():
         offset = 256
@@ -278,6 +276,14 @@ def edf_with(tmp: Path, signal_fields: dict[str, str] = {}, file_fields: dict[st
     for name, text in file_fields.items():
         offset, width = EDF_FILE_FIELDS[name]
         data[offset:offset + width] = text.encode().ljust(width)
+
+
+def edf_with(tmp: Path, signal_fields: dict[str, str] = {}, file_fields: dict[str, str] = {},
+             keep: float = 1.0) -> Path:
+    """A pyedflib-written EDF whose header fields (of signal 0) are set as given."""
+    good = write_edf(tmp / "good.edf", edf_signals(seconds=4), kind="edf")
+    data = bytearray(good.read_bytes())
+    _set_edf_fields(data, signal_fields, file_fields)
     return write(tmp / "hostile.edf", bytes(data[:int(len(data) * keep)]))
 
 
@@ -351,16 +357,7 @@ def edfd_with(tmp: Path, replace: tuple[bytes, bytes] = (b"", b""), onsets=(0.0,
         assert len(new) <= len(old)
         at = data.index(old)
         data[at:at + len(old)] = new.ljust(len(old), b"\x00")
-    count = int(data[252:256])
-    for name, text in signal_fields.items():
-        offset = 256
-        for field, width in EDF_SIGNAL_FIELDS.items():
-            if field == name:
-                data[offset:offset + width] = text.encode().ljust(width)
-            offset += width * count
-    for name, text in file_fields.items():
-        offset, width = EDF_FILE_FIELDS[name]
-        data[offset:offset + width] = text.encode().ljust(width)
+    _set_edf_fields(data, signal_fields, file_fields)
     return write(tmp / "hostile.edf", bytes(data[:len(data) - keep]))
 
 
