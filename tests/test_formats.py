@@ -518,6 +518,18 @@ def test_edf_plus_d_windows_inside_one_record_are_its_samples(tmp_path):
                    reading.topics["Resp chest"].values, start, end))
 
 
+
+def test_edf_plus_d_windows_over_a_gap_are_dropped_as_gaps(tmp_path):
+    folder = tmp_path / "rec"
+    written = write_edf_discontinuous(folder / "night.edf", edf_signals(seconds=12),
+                                      EDFD_ONSETS)
+    # 6 s to 14 s: record 2 ends at 8 s, record 3 starts at 11.5 s.
+    trials_csv(folder, [(written.path.name, EDF_START_NS + 6 * NS, EDF_START_NS + 14 * NS)])
+    windows = run(folder, tmp_path / "root", EDF_SPEC, 256.0)
+    assert windows.meta["window"].tolist() == [0, 1, 6, 7]
+    assert ((windows.meta["t_start_ns"] - EDF_START_NS) // NS).tolist() == [6, 7, 12, 13]
+
+
 # ---------------------------------------------------------------- BIDS physio
 
 def test_bids_physio_inspect_agrees_with_pandas(tmp_path, capsys):
