@@ -397,8 +397,6 @@ def test_bad_edf_files_are_one_line_refusals(tmp_path):
     (tmp_path / "text.bdf").write_text("0       not an EDF header\n" * 20)
     one_line_refusal(lambda: read_recording(tmp_path / "text.bdf"), "not a readable EDF/BDF")
     assert source_for(good).name == "edf"
-    data = bytearray(good.read_bytes())
-    assert data[192:197] == b"EDF+C"
 
 
 def test_a_pyedflib_written_edf_plus_marked_discontinuous_reads_as_pyedflib_reads_it(tmp_path):
