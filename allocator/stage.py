@@ -14,7 +14,7 @@ from pathlib import Path
 
 from allocator.evaluate import STATES, check_states
 from allocator.train import EVAL_FILE, TrainSettings
-from mocas_tools.settings import check_settings, setting
+from mocas_tools.settings import SettingError, check_settings, setting
 from mocas_tools.stage import Output, Seed, Stage
 
 # --- train-allocator -----------------------------------------------------------------
@@ -124,13 +124,13 @@ def evaluate(settings: EvaluateSettings, seed: Seed, output: Output) -> Path:
     from allocator.team import load_team_model
     from allocator.train import HPM_COPY
     from mocas_tools.artifacts import MANIFEST, build, plan
-    from mocas_tools.errors import InputError
     from mocas_tools.progress import status
 
     folder, hpm = Path(settings.allocator), settings.hpm  # hpm None: the one it was trained on
     if not folder.is_dir() and hpm is None:
-        raise InputError(f"--allocator {settings.allocator}: not a train-allocator folder; a zoo "
-                         "policy carries no HPM, so give the one to score against with --hpm")
+        raise SettingError("allocator", str(settings.allocator), "not a train-allocator "
+                           "folder; a zoo policy carries no HPM, so give the one to score "
+                           "against as hpm")
     policy = load_policy(settings.allocator)
     manifest_path = folder / MANIFEST
     # A train-allocator artifact is named by its own fingerprint; anything else by its weights.

@@ -238,7 +238,8 @@ def option_errors(settings_class: type | Iterable[type], prefix: str = "") -> It
                     if f.name == error.name)
         name = (error.name.upper() if info.get("positional")
                 else option_name(error.name, prefix, flags[error.name]))
-        raise InputError(f"{name} {error.value}: {error.reason}") from error
+        given = "" if error.value is None else f" {error.value}"   # None: no value was given
+        raise InputError(f"{name}{given}: {error.reason}") from error
 
 
 def add_stage(subparsers, common: argparse.ArgumentParser, stage, *,

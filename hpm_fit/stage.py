@@ -12,7 +12,7 @@ from pathlib import Path
 
 from hpm_fit.fit import AREA_RULES
 from hpm_fit.model import SLOPE_RULES
-from mocas_tools.settings import check_settings, setting
+from mocas_tools.settings import SettingError, check_settings, setting
 from mocas_tools.stage import Output, Seed, Stage
 
 NAME = "fit-hpm"
@@ -98,9 +98,9 @@ def build_hpm(settings: FitHpmSettings, seed: Seed, output: Output) -> Path:
                                    settings.subjective_range)
                   if "subjective" in sources else ISA)
     if "objective" in sources and settings.apm is None:
-        raise InputError(f"--apm: needed for the objective source (--alpha {settings.alpha:g}); "
-                         "give a fit-apm artifact, or --alpha 0 for an HPM from the subjective "
-                         f"source alone ({subjective.what})")
+        raise SettingError("apm", None, f"needed for the objective source (alpha "
+                           f"{settings.alpha:g}); give a fit-apm artifact, or alpha 0 for an "
+                           f"HPM from the subjective source alone ({subjective.what})")
     if "objective" not in sources and settings.apm is not None:
         status("fit-hpm: --alpha 0: the objective source is not fitted, so --apm is not read")
     dataset = verify(settings.dataset, "prepare")

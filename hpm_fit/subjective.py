@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 from mocas_tools.trials import TLX_COLUMNS
 
 
@@ -47,15 +48,16 @@ SUBJECTIVE_SCALES = {scale.name: scale for scale in (
 )}
 
 
-def parse_range(text: str, flag: str = "--subjective-range") -> tuple[float, float]:
-    """``LO,HI`` as two finite numbers with LO < HI."""
+def parse_range(text: str, name: str = "subjective_range") -> tuple[float, float]:
+    """``LO,HI`` as two finite numbers with LO < HI (a SettingError of
+    setting ``name`` otherwise)."""
     parts = str(text).split(",")
     try:
         low, high = (float(part) for part in parts)
     except ValueError as err:
-        raise InputError(f"{flag} {text!r}: expected LO,HI (two numbers, e.g. 0,100)") from err
+        raise SettingError(name, text, "expected LO,HI (two numbers, e.g. 0,100)") from err
     if not (math.isfinite(low) and math.isfinite(high) and low < high):
-        raise InputError(f"{flag} {text!r}: expected finite LO < HI")
+        raise SettingError(name, text, "expected finite LO < HI")
     return low, high
 
 
@@ -67,13 +69,13 @@ def subjective_scale(name: str = "isa", column: str | None = None,
     bounds = (parse_range(value_range) if isinstance(value_range, str) else value_range)
     if column is not None:
         if bounds is None:
-            raise InputError(f"--subjective-column {column}: give its scale with "
-                             "--subjective-range LO,HI (e.g. 0,100 for a NASA-TLX total)")
+            raise SettingError("subjective_column", column, "give its scale's range with "
+                               "subjective_range LO,HI (e.g. 0,100 for a NASA-TLX total)")
         return SubjectiveScale("column", (column,), float(bounds[0]), float(bounds[1]),
                                f"column {column}")
     if name not in SUBJECTIVE_SCALES:
-        raise InputError(f"--subjective {name}: must be one of {', '.join(SUBJECTIVE_SCALES)} "
-                         "(or --subjective-column COL --subjective-range LO,HI)")
+        raise SettingError("subjective", name, f"must be one of {', '.join(SUBJECTIVE_SCALES)} "
+                           "(or a subjective_column with its subjective_range LO,HI)")
     scale = SUBJECTIVE_SCALES[name]
     return scale if bounds is None else replace(scale, low=float(bounds[0]), high=float(bounds[1]))
 

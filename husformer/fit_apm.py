@@ -43,10 +43,11 @@ def fit_apm(dataset_path: Path | str, settings: FitSettings, hardware: Hardware,
     `train_folds` (or `cross_validate` when they are all of them); ``final``:
     `train_final_model` (the --final-only step); ``merge``: `merge_trained_folds`.
     Returns what that step returns."""
-    from mocas_tools.errors import InputError
+    from mocas_tools.settings import SettingError
 
     if sum(bool(option) for option in (merge, final, folds)) > 1:
-        raise InputError("--fold, --final-only and --merge are separate steps; give one of them")
+        raise SettingError("merge" if merge else "final_only", True,
+                           "fold, final_only and merge are separate steps; give one of them")
     if merge:
         return merge_trained_folds(dataset_path, settings, hardware, root, force)
     if final:
@@ -101,11 +102,11 @@ def train_final_model(dataset_path: Path | str, settings: FitSettings, hardware:
                       root: Path | str, force: bool = False) -> Path | None:
     """Train (or reuse) the final model of folds already trained (the
     --final-only step): its artifact's path (None in a helper rank)."""
-    from mocas_tools.errors import InputError
+    from mocas_tools.settings import SettingError
 
     planned = _plan_artifacts(dataset_path, settings, root)
     if not settings.final_model:
-        raise InputError("--final-only with --no-final-model: nothing to train")
+        raise SettingError("final_only", True, "with final_model false there is nothing to train")
     _require_trained(planned, "--final-only")
     final_artifact = _build_final(planned.dataset, planned.folds, settings, hardware, force)
     return None if _helper_rank() else final_artifact.path
@@ -155,12 +156,12 @@ def _plan_artifacts(dataset_path: Path | str, settings: FitSettings,
 
 
 def _wanted_folds(folds: list[int], settings: FitSettings) -> list[int]:
-    from mocas_tools.errors import InputError
+    from mocas_tools.settings import SettingError
 
     wanted = sorted(set(folds))
     bad = [k for k in wanted if not 0 <= k < settings.folds]
     if bad:
-        raise InputError(f"--fold {bad[0]}: folds are 0..{settings.folds - 1}")
+        raise SettingError("fold", bad[0], f"folds are 0..{settings.folds - 1}")
     return wanted
 
 

@@ -27,6 +27,7 @@ from sklearn.model_selection import KFold, StratifiedGroupKFold
 
 from husformer.settings import SPLITS
 from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 
 
 @dataclass(frozen=True)
@@ -69,9 +70,9 @@ def make_folds(meta: pd.DataFrame, n_folds: int = 5, split: str = "participant",
     kind of splitter and a seed derived from ``seed`` and the fold number.
     """
     if split not in SPLITS:
-        raise InputError(f"--split {split!r}: expected one of {', '.join(SPLITS)}")
+        raise SettingError("split", split, f"expected one of {', '.join(SPLITS)}")
     if n_folds < 2:
-        raise InputError(f"--folds {n_folds}: need at least 2 folds")
+        raise SettingError("folds", n_folds, "need at least 2 folds")
     labels = meta["label"].to_numpy()
     groups = meta["participant"].to_numpy()
     # The outer folds need n_folds groups and the inner split of each fold's

@@ -38,7 +38,8 @@ class SettingError(InputError):
     def __init__(self, name: str, value: Any, reason: str, owner: str = "") -> None:
         self.name, self.value, self.reason, self.owner = name, value, reason, owner
         prefix = f"{owner}: " if owner else ""
-        super().__init__(f"{prefix}{name} {shown(value)}: {reason}")
+        given = "" if value is None else f" {shown(value)}"   # None: no value was given
+        super().__init__(f"{prefix}{name}{given}: {reason}")
 
 
 def setting(default: Any = dataclasses.MISSING, help: str = "", *,

@@ -73,8 +73,9 @@ def test_the_row_named_counts_the_trials_left_out_for_no_performance():
 
 
 @pytest.mark.parametrize("call, message", [
-    (lambda: subjective_scale(column="tlx_total"), r"--subjective-range LO,HI"),
-    (lambda: subjective_scale("likert"), r"--subjective likert: must be one of isa, nasa-tlx"),
+    (lambda: subjective_scale(column="tlx_total"), r"subjective_column 'tlx_total': give its "
+                                                   r"scale's range with subjective_range LO,HI"),
+    (lambda: subjective_scale("likert"), r"subjective 'likert': must be one of isa, nasa-tlx"),
     (lambda: subjective_scale(value_range="5,1"), r"expected finite LO < HI"),
     (lambda: subjective_scale(value_range="0;100"), r"expected LO,HI"),
 ])

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from mocas_tools.errors import InputError
+from mocas_tools.settings import SettingError
 
 
 def load_confusion(path: Path):
@@ -21,13 +22,13 @@ def load_confusion(path: Path):
             verify(path, "fit-apm")
         path = path / "metrics.json"
     if not path.is_file():
-        raise InputError(f"--confusion {path}: no such metrics.json")
+        raise SettingError("confusion", str(path), "no such metrics.json")
     try:
         document = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(f"--confusion {path}: not readable JSON ({err})") from err
+        raise SettingError("confusion", str(path), f"not readable JSON ({err})") from err
     if not isinstance(document, dict) or "confusion_matrix" not in document:
-        raise InputError(f"--confusion {path}: no 'confusion_matrix' key")
+        raise SettingError("confusion", str(path), "no 'confusion_matrix' key")
     matrix = document["confusion_matrix"]
     confusion_rows(matrix, where=f"--confusion {path}: confusion_matrix")  # validates
     return tuple(tuple(float(value) for value in row) for row in matrix)
