@@ -36,6 +36,9 @@ MAX_DOCUMENT_BYTES = 16 * 2**20
 # One header line of a text recording (a column-name line of a thousand channels is
 # tens of KiB).
 MAX_LINE_CHARS = 2**20
+# Channels of one modality a spec or a header may declare (a high-density EEG cap
+# has 256; a landmark list column ~1400 values).
+MAX_CHANNELS = 2**16
 # Sample rates a header may declare: times are int64 ns, so a period under 1 ns has
 # no time of its own, and one over 31 years is no recording's.
 MAX_RATE_HZ = 1e9

@@ -19,7 +19,7 @@ from typing import Any
 
 from mocas_tools.decode import EMPTY, FLOAT32
 from mocas_tools.errors import InputError
-from mocas_tools.limits import shown
+from mocas_tools.limits import MAX_CHANNELS, shown
 
 ON_MISSING = ("fail", "drop")
 _MODALITY_KEYS = {"topic", "topics", "columns", "type", "elements", "fields", "array_length",
@@ -117,8 +117,11 @@ def _modality(where: str, name: str, table: dict[str, Any], defaults: dict[str, 
                          "'columns' (CSV recordings)")
     # CSV columns take the topics' place: each column is read like a topic
     # whose messages are the CSV's rows.
-    topics = ((table["topic"],) if "topic" in table else
-              tuple(table["topics"] if "topics" in table else table["columns"]))
+    listed = table["topics"] if "topics" in table else table.get("columns")
+    if "topic" not in table and not isinstance(listed, list):  # a string would be its letters
+        raise InputError(f"{where}: 'topics' (or 'columns') must be a list of names, "
+                         f"got {shown(listed)}")
+    topics = (table["topic"],) if "topic" in table else tuple(listed)
     if not topics or not all(isinstance(t, str) and t for t in topics):
         raise InputError(f"{where}: topics must be non-empty strings, got {shown(topics)}")
     type_name = table.get("type", CSV_COLUMNS if "columns" in table else None)
@@ -134,7 +137,8 @@ def _modality(where: str, name: str, table: dict[str, Any], defaults: dict[str, 
         # A scalar column is element 0; a list column with array_length, all of it.
         length = table.get("array_length")
         default_elements = (list(range(length)) if isinstance(length, int)
-                            and not isinstance(length, bool) and length > 0 else [0])
+                            and not isinstance(length, bool) and 0 < length <= MAX_CHANNELS
+                            else [0])
     fields = _fields(where, table, type_name)
     elements = table.get("elements", [] if fields else default_elements)
     if not fields and (not isinstance(elements, list) or not elements or not all(
@@ -143,12 +147,12 @@ def _modality(where: str, name: str, table: dict[str, Any], defaults: dict[str, 
                          f"(0-based), got {shown(elements)}")
     array_length = table.get("array_length")
     if array_length is not None:
-        if not isinstance(array_length, int) or array_length <= max(elements, default=0):
+        if (isinstance(array_length, bool) or not isinstance(array_length, int)
+                or array_length <= max(elements, default=0)):
             raise InputError(f"{where}: 'array_length' {shown(array_length)} must be an integer "
                              f"above the largest element index {max(elements, default=0)}")
     per_topic = len(fields or elements)
-    channel_names = tuple(table.get("channel_names") or
-                          [f"{name}_{i}" for i in range(len(topics) * per_topic)])
+    channel_names = _channel_names(where, table, name, len(topics) * per_topic)
     if len(channel_names) != len(topics) * per_topic:
         raise InputError(f"{where}: {len(channel_names)} channel_names for "
                          f"{len(topics) * per_topic} channels (topics x "
@@ -166,6 +170,23 @@ def _modality(where: str, name: str, table: dict[str, Any], defaults: dict[str, 
                          f"(got {shown(sparse)})")
     return ModalitySpec(name, topics, type_name, tuple(elements), channel_names, native,
                         target, on_missing, array_length, sparse, fields)
+
+
+def _channel_names(where: str, table: dict[str, Any], name: str, count: int
+                   ) -> tuple[str, ...]:
+    """A modality's ``channel_names`` (a list of names; a string would be its
+    letters), or ``name_0`` ... when absent; ``count`` is bounded before the
+    default names are made."""
+    names = table.get("channel_names")
+    if names is None or names == []:
+        if count > MAX_CHANNELS:
+            raise InputError(f"{where}: {count} channels, over the limit of {MAX_CHANNELS} "
+                             "(mocas_tools.limits.MAX_CHANNELS)")
+        return tuple(f"{name}_{i}" for i in range(count))
+    if not isinstance(names, list) or not all(isinstance(c, str) and c for c in names):
+        raise InputError(f"{where}: 'channel_names' must be a list of non-empty names, "
+                         f"got {shown(names)}")
+    return tuple(names)
 
 
 _FIELD_PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[\d+\])*(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])*)*")
@@ -275,7 +296,7 @@ def parse_windowed_spec(document: dict[str, Any], where: str) -> WindowedCsvSpec
         samples = _positive_int(here, "samples", table.get("samples"))
         # Absent: the samples span the window (e.g. 128 samples in 1 s = 128 Hz).
         rate = _positive_number(here, "rate_hz", table.get("rate_hz", samples / window_s))
-        names = tuple(table.get("channel_names") or [f"{name}_{i}" for i in range(channels)])
+        names = _channel_names(here, table, name, channels)
         if len(names) != channels:
             raise InputError(f"{here}: {len(names)} channel_names for {channels} channels")
         parsed.append(WindowedModality(name, column, channels, samples, rate, names))

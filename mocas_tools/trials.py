@@ -110,6 +110,10 @@ def read_trials_table(folder: Path | str, label_rule="workload",
         _first_bad(path, ~whole,
                    lambda row: f"column {column} must be an integer, got "
                                f"{_shown(table[column].iloc[row])}{hint}")
+        if column not in ("start_ns", "end_ns"):  # int32 in the window rows
+            _first_bad(path, numbers.abs() >= 2**31,
+                       lambda row: f"column {column}: {_shown(table[column].iloc[row])} is "
+                                   "past the int32 range the window rows hold")
         table[column] = numbers.astype(np.int64)
     for column in (c for c in ANSWER_COLUMNS if c in table.columns):
         numbers = pd.to_numeric(table[column], errors="coerce")

@@ -578,3 +578,100 @@ def test_zstd_frames_are_all_read_and_a_lying_frame_is_refused():
         limits.zstd_decompress(two, "f", "chunk", expected=999)
     with pytest.raises(InputError, match="its zstd frame says 1000 bytes, its header 999"):
         limits.zstd_decompress(compressor.compress(b"a" * 1000), "f", "chunk", expected=999)
+
+
+# ---------------------------------------------------------------- found by fuzzing
+
+def _metadata_with(tmp: Path, **fields: str) -> Path:
+    """A one-file bag's metadata.yaml with ``fields`` (YAML text) in place of its own."""
+    values = {"version": "5", "storage_identifier": "mcap", "relative_file_paths": "[b.mcap]",
+              "duration": "{nanoseconds: 1}",
+              "starting_time": "{nanoseconds_since_epoch: 1}", "message_count": "1",
+              "topics_with_message_count": "[{topic_metadata: {name: /a, type: "
+                                           "std_msgs/msg/Float32}, message_count: 1}]",
+              **fields}
+    path = tmp / "metadata.yaml"
+    path.write_text("rosbag2_bagfile_information:\n"
+                    + "".join(f"  {key}: {text}\n" for key, text in values.items()))
+    return path
+
+
+def _trials_with(tmp: Path, column: str, value: str) -> Path:
+    header = ["participant", "trial", "recording", "start_ns", "end_ns", "workload", "cameras"]
+    row = dict(zip(header, ["P01", "1", "a.mcap", "1000", "2000", "low", "2"]), **{column: value})
+    path = tmp / "trials.csv"
+    path.write_text(",".join(header) + "\n" + ",".join(row[c] for c in header) + "\n")
+    return path
+
+
+def _spec_with(tmp: Path, modality: str, top: str = "") -> Path:
+    path = tmp / "spec.toml"
+    path.write_text(f'name = "fuzz"\n{top}[modalities.m]\n{modality}\n')
+    return path
+
+
+def _parse_metadata(path: Path):
+    from mocas_tools.sources.rosbag2 import parse_metadata
+
+    return parse_metadata(path)
+
+
+def _read_trials(path: Path):
+    from mocas_tools.trials import read_trials_table
+
+    return read_trials_table(path)
+
+
+def _load_spec(path: Path):
+    from mocas_tools.spec import load_spec
+
+    return load_spec(path)
+
+
+FLOAT32_TOPIC = 'topic = "/a"\ntype = "std_msgs/msg/Float32"\nnative_rate_hz = 4'
+FOUND_BY_FUZZING = {
+    # name: (writer(tmp) -> path, reader, what the refusal says); each was an internal
+    # error (or a silently wrong value) before.
+    "metadata duration past int64": (
+        lambda tmp: _metadata_with(tmp, duration="{nanoseconds: 99999999999999999999999}"),
+        _parse_metadata, "duration.nanoseconds 99999999999999999999999 is not a time"),
+    "metadata negative start": (
+        lambda tmp: _metadata_with(tmp, starting_time="{nanoseconds_since_epoch: -5}"),
+        _parse_metadata, "starting_time.nanoseconds_since_epoch -5 is not a time"),
+    "metadata negative message_count": (
+        lambda tmp: _metadata_with(tmp, message_count="-3"), _parse_metadata,
+        "message_count -3 is not a count of messages"),
+    "metadata negative topic count": (
+        lambda tmp: _metadata_with(tmp, topics_with_message_count=(
+            "[{topic_metadata: {name: /a}, message_count: -2}]")), _parse_metadata,
+        "topic /a: message_count -2 is not a whole number from 0"),
+    "trials trial 1e18": (lambda tmp: _trials_with(tmp, "trial", "1e18"), _read_trials,
+                          "column trial: 1e+18 is past the int32 range"),
+    "trials cameras 2^31": (lambda tmp: _trials_with(tmp, "cameras", str(2**31)), _read_trials,
+                            f"column cameras: {2**31} is past the int32 range"),
+    "spec channel_names a number": (
+        lambda tmp: _spec_with(tmp, FLOAT32_TOPIC + "\nchannel_names = -1"), _load_spec,
+        "'channel_names' must be a list of non-empty names, got -1"),
+    "spec channel_names a string": (
+        lambda tmp: _spec_with(tmp, FLOAT32_TOPIC + '\nchannel_names = "x"'), _load_spec,
+        "'channel_names' must be a list of non-empty names, got 'x'"),
+    "spec topics a string": (
+        lambda tmp: _spec_with(tmp, 'topics = "/abc"\ntype = "std_msgs/msg/Float32"\n'
+                                    "native_rate_hz = 4"), _load_spec,
+        "'topics' (or 'columns') must be a list of names, got '/abc'"),
+    "windowed spec of 10^12 channels": (
+        lambda tmp: _spec_with(tmp, "channels = 1000000000000\nsamples = 4",
+                               top='layout = "husformer-csv"\n'), _load_spec,
+        "1000000000000 channels, over the limit of 65536"),
+}
+
+
+@pytest.mark.parametrize("case", list(FOUND_BY_FUZZING))
+def test_an_input_the_fuzzer_broke_is_one_input_error(tmp_path, case):
+    make, read, message = FOUND_BY_FUZZING[case]
+    path = make(tmp_path)
+    with pytest.raises(InputError) as caught:
+        read(path)
+    text = str(caught.value)
+    assert "\n" not in text and str(path) in text, text
+    assert message in text, text

@@ -512,6 +512,26 @@ def test_a_repeated_csv_time_is_kept_for_the_alignment_to_count_as_a_duplicate(t
     np.testing.assert_array_equal(topic.log_time_ns, np.array([1.0, 1.5, 1.5, 2.0]) * 1e9)
 
 
+# ---------------------------------------------------------------- found by fuzzing
+
+def _scans_acq_time(physio: Path, acq_time: str) -> Path:
+    """The run's scans.tsv giving ``acq_time`` for its bold."""
+    scans = next(physio.parent.parent.glob("*_scans.tsv"))
+    scans.write_text("filename\tacq_time\nfunc/sub-01_task-nback_run-1_bold.nii.gz\t"
+                     f"{acq_time}\n")
+    return physio
+
+
+FOUND_BY_FUZZING = {
+    # Each was an internal error or a hang before (docs: issue 23's fuzz report).
+    "E4 row of 200000 cells": (lambda tmp: _e4_with_lines(
+        tmp, "EDA.csv", lambda ls: ls[:2] + [",".join(["1"] * 200_000)] + ls[2:]),
+        "EDA.csv: row 3 holds 200000 values, over the 1000"),
+    "BIDS acq_time in the year 9924": (lambda tmp: _scans_acq_time(
+        _bids(tmp), "9924-05-14T14:31:05.5"), "run past the times int64 nanoseconds hold"),
+}
+
+
 # ---------------------------------------------------------------- every table above
 
 HOSTILE_RECORDINGS = {
@@ -521,6 +541,7 @@ HOSTILE_RECORDINGS = {
     **{f"openbci: {name}": (lambda tmp, fields=fields: openbci_with(tmp, **fields), message)
        for name, (fields, message) in HOSTILE_OPENBCI.items()},
     **{f"time going back: {name}": case for name, case in TIME_GOING_BACK.items()},
+    **{f"fuzz: {name}": case for name, case in FOUND_BY_FUZZING.items()},
 }
 
 

@@ -276,7 +276,8 @@ def read_bids_physio(path: Path | str, topics=None) -> tuple[Recording, MarkerSt
     wanted = wanted_keys(topics)
     reading = [name for name in columns if wanted is None or name in wanted]
     values = _read_table(path, columns) if reading else np.zeros((0, len(columns)))
-    times = sample_times_ns(start_ns, len(values), float(meta["SamplingFrequency"]))
+    times = sample_times_ns(start_ns, len(values), float(meta["SamplingFrequency"]),
+                            str(path))
     kind = "bids/" + (_suffix(path) or "_physio")[1:].split(".")[0]
     values = finite_float32(values, str(path), "values")
     result = {name: DecodedTopic(name, times, values[:, [index]], kind)

@@ -193,13 +193,20 @@ def time_text_ns(text: str, unit: str, where: str, row: int) -> int:
     return -value if match["sign"] == "-" else value
 
 
-def sample_times_ns(start_ns: int, count: int, rate_hz: float) -> np.ndarray:
+def sample_times_ns(start_ns: int, count: int, rate_hz: float, where: str = "samples"
+                    ) -> np.ndarray:
     """Sample i of a stream starting at ``start_ns`` at ``rate_hz``: start + i / rate, in ns.
 
     Integer arithmetic where the period is a whole number of ns (64, 32, 4,
     1 Hz...), so sample times stay exact over any length; else rounded float.
+    Refused in one line (naming ``where``) when the first or last time is past
+    int64 ns, never wrapped around.
     """
     period_ns = 1e9 / rate_hz
+    last_ns = int(start_ns) + max(count - 1, 0) * period_ns
+    if not (-2**63 <= int(start_ns) < 2**63 and -2**62 < last_ns < 2**62):
+        raise InputError(f"{where}: {count} samples at {rate_hz:g} Hz from {shown(start_ns)} ns "
+                         "run past the times int64 nanoseconds hold")
     index = np.arange(count, dtype=np.int64)
     if period_ns == round(period_ns):
         return np.int64(start_ns) + index * np.int64(round(period_ns))
@@ -270,7 +277,7 @@ def read_csv_recording(path: Path | str, time_column: str = "timestamp",
         line = _lines_above(path, start_time_row)[-1]
         start_text, start_row = line.split(",")[0].strip(), start_time_row
     start_ns = time_text_ns(start_text, time_unit, f"{path}: start time", start_row)
-    time_ns = sample_times_ns(start_ns, len(frame), sample_rate_hz)
+    time_ns = sample_times_ns(start_ns, len(frame), sample_rate_hz, str(path))
     return CsvRecording(time_ns, _signal_columns(frame, path, None, columns, first_row))
 
 

@@ -228,6 +228,7 @@ def _start_ns(text: str, where: str, row: int) -> int:
 
 def _sample_cells(lines: list[str], first_row: int, columns: int, where: str) -> pd.DataFrame:
     """Rows ``first_row``.. (0-based) as text cells, ``columns`` of them."""
+    _check_width(lines, where)
     body = "\n".join(lines[first_row:])
     if not body.strip():
         return pd.DataFrame(np.zeros((0, columns), dtype=str))
@@ -258,9 +259,22 @@ def _empty(entry: E4File) -> DecodedTopic:
                         np.zeros((0, entry.columns), np.float32), entry.type_name)
 
 
+# Cells a row of an E4 file may hold (its files have 1 to 3 columns, and trailing
+# commas): pandas makes a column per cell of the widest row, for every row.
+MAX_ROW_CELLS = 1000
+
+
+def _check_width(lines: list[str], where: str) -> None:
+    for row, line in enumerate(lines, start=1):
+        if line.count(",") >= MAX_ROW_CELLS:
+            raise InputError(f"{where}: row {row} holds {line.count(',') + 1} values, over "
+                             f"the {MAX_ROW_CELLS} an E4 file's row may hold")
+
+
 def _signal_values(text: str, columns: int, where: str) -> np.ndarray:
     """Rows 3.. as an (N, columns) float64 array, parsed by pandas' C reader; on any
     doubt the cell-by-cell path, which names the bad row."""
+    _check_width(text.splitlines(), where)
     try:
         frame = pd.read_csv(io.StringIO(text), header=None, skiprows=2, skipinitialspace=True,
                             dtype=np.float64)
@@ -300,7 +314,7 @@ def parse_signal_file(data: bytes, entry: E4File, where: str) -> DecodedTopic:
     if not np.isfinite(rate) or rate <= 0:
         raise InputError(f"{where}: row 2: rate {shown(rate_text)} is not a positive number of Hz")
     values = _signal_values(text, entry.columns, where)
-    return DecodedTopic(entry.topic, sample_times_ns(start_ns, len(values), rate),
+    return DecodedTopic(entry.topic, sample_times_ns(start_ns, len(values), rate, where),
                         values.astype(np.float32), entry.type_name)
 
 

@@ -143,7 +143,7 @@ class _EdfFile:
         prefix = "bdf" if self.file_type.startswith("BDF") else "edf"
         # A physical range beyond float32's (e.g. 1e300) scales finite samples past it.
         values = finite_float32(values, str(self.path), f"signal {shown(name)}")
-        return DecodedTopic(name, sample_times_ns(start_ns, len(values), rate),
+        return DecodedTopic(name, sample_times_ns(start_ns, len(values), rate, str(self.path)),
                             values[:, None], f"{prefix}/signal")
 
     def annotations(self, start_ns: int) -> MarkerStream | None:

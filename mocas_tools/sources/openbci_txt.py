@@ -301,7 +301,7 @@ def read_openbci_txt(path: Path | str, topics=None) -> Recording:
         start_ns = unix_ns(stamps.iloc[0], f"{path}: line {skip + 1}: column Timestamp")
     else:
         notes.append("no Timestamp column: times start at 0")
-    times = sample_times_ns(start_ns, len(frame), rate)
+    times = sample_times_ns(start_ns, len(frame), rate, str(path))
     if stamps is not None and len(frame) > 1:
         notes += _stamp_notes(stamps, times, skip, path)
     result = {}

@@ -127,9 +127,20 @@ def _text(document: dict, key: str, where: Path) -> str:
     return str(value)
 
 
+def _count(value: int, where: Path) -> int:
+    if not 0 <= value < 2**63:
+        raise InputError(f"{where}: rosbag2 metadata message_count {shown(value)} is not a "
+                         "count of messages")
+    return value
+
+
 def _nanoseconds(document: dict, key: str, inner: str, where: Path) -> int:
     value = _get(document, key, where, dict)
-    return int(_get(value, inner, where, int))
+    nanoseconds = int(_get(value, inner, where, int))
+    if not 0 <= nanoseconds < 2**63:  # times are int64 ns from the epoch
+        raise InputError(f"{where}: rosbag2 metadata {key}.{inner} {shown(nanoseconds)} is not "
+                         "a time in int64 nanoseconds")
+    return nanoseconds
 
 
 def parse_metadata(path: Path) -> BagMetadata:
@@ -166,9 +177,9 @@ def parse_metadata(path: Path) -> BagMetadata:
             raise InputError(f"{path}: topics_with_message_count entry {shown(entry)} has no "
                              "topic_metadata name")
         count = entry.get("message_count") or 0
-        if not isinstance(count, int) or isinstance(count, bool):
+        if not isinstance(count, int) or isinstance(count, bool) or not 0 <= count < 2**63:
             raise InputError(f"{path}: topic {meta['name'][:SHOWN_CHARS]}: message_count "
-                             f"{shown(count)} is not a whole number")
+                             f"{shown(count)} is not a whole number from 0 to 2^63")
         topics.append(TopicMetadata(meta["name"], _text(meta, "type", path),
                                     _text(meta, "serialization_format", path), count))
     mode = _text(info, "compression_mode", path).lower() if version >= 3 else ""
@@ -184,7 +195,7 @@ def parse_metadata(path: Path) -> BagMetadata:
     return BagMetadata(path, version, storage, [folder / PurePath(name).name for name in names],
                        _nanoseconds(info, "starting_time", "nanoseconds_since_epoch", path),
                        _nanoseconds(info, "duration", "nanoseconds", path),
-                       int(_get(info, "message_count", path, int)), topics,
+                       _count(_get(info, "message_count", path, int), path), topics,
                        compression_format or None, mode,
                        info["ros_distro"] if isinstance(info.get("ros_distro"), str) else None)
 
