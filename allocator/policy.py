@@ -23,6 +23,7 @@ from allocator.codec import codec_from_config
 from allocator.env import ObservationScaling
 from allocator.networks import build_actor, build_network  # noqa: F401 - build_network re-exported for older callers
 from mocas_tools.errors import InputError
+from mocas_tools.limits import read_json
 from mocas_tools.weights import load_weights
 
 POLICY_CONFIG = "policy.json"
@@ -215,10 +216,7 @@ def _load_files(config_path: Path, weights_path: Path, source: str) -> Allocator
     for required in (config_path, weights_path):
         if not required.is_file():
             raise InputError(f"{source}: missing {required.name}")
-    try:
-        config = json.loads(config_path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise InputError(f"{config_path}: unreadable policy config ({err})") from err
+    config = read_json(config_path, "the policy config")
     if not isinstance(config, dict) or config.get("format") != POLICY_FORMAT:
         raise InputError(f"{config_path}: not an awac allocator policy config")
     if config.get("format_version") not in READABLE_FORMAT_VERSIONS:

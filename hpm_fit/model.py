@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from mocas_tools.errors import InputError
+from mocas_tools.limits import read_json
 
 SOURCES = ("objective", "subjective")
 SLOPE_RULES = ("fitted", "unit")
@@ -161,7 +162,7 @@ class SourceModel:
             )
         except InputError as err:
             raise err if str(err).startswith(where) else InputError(f"{where}: {err}") from err
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, OverflowError) as err:
             raise InputError(f"{where}: a value is not a number ({err})") from err
 
 
@@ -290,7 +291,7 @@ class HumanPerformanceModel:
             raise InputError(f"{where}: 'inputs' must be an object of fingerprints")
         try:
             alpha, beta = float(data.get("alpha", 0.5)), float(data.get("beta", 0.5))
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, OverflowError) as err:
             raise InputError(f"{where}: alpha or beta is not a number ({err})") from err
         for name, weight, value in (("objective", "alpha", alpha), ("subjective", "beta", beta)):
             if sources.get(name) is None and value != 0:
@@ -322,8 +323,4 @@ class HumanPerformanceModel:
             path = path / "hpm.json"
         if not path.is_file():
             raise InputError(f"{path}: no such HPM file")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise InputError(f"{path}: not valid JSON ({err})") from err
-        return cls.from_dict(data, where=str(path))
+        return cls.from_dict(read_json(path, "the HPM"), where=str(path))

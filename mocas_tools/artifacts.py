@@ -48,7 +48,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 from mocas_tools.errors import ArtifactError, InputError
-from mocas_tools.limits import shown
+from mocas_tools.limits import read_json, shown
 from mocas_tools.progress import status
 
 MANIFEST = "manifest.json"
@@ -146,10 +146,7 @@ def read_manifest(path: Path | str, stage: str | None = None) -> dict[str, Any]:
     manifest_path = folder / MANIFEST
     if not manifest_path.is_file():
         raise ArtifactError(f"{folder}: not an artifact (no {MANIFEST}; an interrupted stage?)")
-    try:
-        manifest = json.loads(manifest_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ArtifactError(f"{manifest_path}: unreadable manifest ({err})") from err
+    manifest = read_json(manifest_path, "its manifest", ArtifactError)
     if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
         raise ArtifactError(f"{manifest_path}: not an artifact manifest (no 'files' table)")
     recorded = manifest.get(DIGEST_KEY)
@@ -256,7 +253,7 @@ def find_artifact(path: Path | str) -> Path | None:
             continue
         try:
             manifest = json.loads(manifest_path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
             manifest = None
         # A manifest.json that is not an artifact's (a web app's, say) is not a claim.
         if isinstance(manifest, dict) and "files" in manifest and "stage" in manifest:

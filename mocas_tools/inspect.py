@@ -95,7 +95,11 @@ def _mcap_spans(path: Path) -> dict[str, tuple[int, int]] | None:
                     record = next(StreamReader(handle, skip_magic=True).records)
                     if not isinstance(record, MessageIndex):
                         return None
-                    times += [time for time, _ in record.records]
+                    held_times = [time for time, _ in record.records]
+                    if held_times and not (chunk.message_start_time <= min(held_times)
+                                           and max(held_times) <= chunk.message_end_time):
+                        return None  # a damaged index: its times are not its chunk's
+                    times += held_times
                 if not times:
                     continue
                 topic = summary.channels[channel_id].topic

@@ -63,6 +63,26 @@ def _too_large(where: str, what: str, size: int | None, limit: int) -> InputErro
                       f"(mocas_tools.limits.{name})")
 
 
+def read_json(path, what: str = "JSON document", error: type[InputError] = InputError):
+    """The JSON document at ``path`` (a manifest, a registry, an hpm.json...), read
+    within `MAX_DOCUMENT_BYTES`; unreadable, not UTF-8, not JSON or nested too deeply
+    for Python's parser is one ``error`` line naming the file."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            data = read_bounded(handle, str(path), what, MAX_DOCUMENT_BYTES)
+        return json.loads(data.decode("utf-8"))
+    except InputError as err:
+        raise error(str(err)) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise error(f"{path}: {what} is not JSON ({' '.join(str(err).split())})") from err
+    except RecursionError:
+        raise error(f"{path}: {what} is nested too deeply to read") from None
+    except OSError as err:
+        raise error(f"{path}: cannot read {what} ({err.strerror})") from err
+
+
 def check_declared(size: int, where: str, what: str, limit: int = MAX_DECODED_BYTES) -> int:
     """``size`` (as the input declares it) when it is within ``limit``; else refused."""
     if size > limit:

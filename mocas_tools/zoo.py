@@ -52,6 +52,7 @@ from mocas_tools.artifacts import (
     sha256_file,
 )
 from mocas_tools.errors import InputError
+from mocas_tools.limits import read_json, shown
 
 REGISTRY_FILE = "registry.json"
 REGISTRY_VERSION = 1
@@ -98,13 +99,13 @@ def load_registry(root: Path | str | None = None) -> dict[str, Any]:
     path = folder / REGISTRY_FILE
     if not path.is_file():
         return {"registry_version": REGISTRY_VERSION, "models": []}
-    try:
-        registry = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: unreadable model registry ({err})") from err
+    registry = read_json(path, "the model registry")
     if not isinstance(registry, dict) or not isinstance(registry.get("models"), list):
         raise InputError(f"{path}: not a model registry (no 'models' list)")
-    if registry.get("registry_version", 0) > REGISTRY_VERSION:
+    version = registry.get("registry_version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise InputError(f"{path}: registry_version {shown(version)} is not a whole number")
+    if version > REGISTRY_VERSION:
         raise InputError(f"{path}: registry version {registry['registry_version']} is newer "
                          "than this awac reads; upgrade awac")
     return registry

@@ -675,3 +675,133 @@ def test_an_input_the_fuzzer_broke_is_one_input_error(tmp_path, case):
     text = str(caught.value)
     assert "\n" not in text and str(path) in text, text
     assert message in text, text
+
+
+def _float32_mcap_at(path: Path, times_ns: list[int]) -> Path:
+    """Float32 messages at ``times_ns`` (u64 on disk, so past int64 too), by the mcap
+    library's writer."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as handle:
+        writer = Writer(handle)
+        writer.start("ros2", "test")
+        schema = writer.register_schema(FLOAT32, "ros2msg", MSG_DEFINITIONS[FLOAT32].encode())
+        channel = writer.register_channel("/sensor/value", "cdr", schema)
+        for time_ns, payload in zip(times_ns, float32_encode(np.arange(len(times_ns)))):
+            writer.add_message(channel, time_ns, payload.tobytes(), time_ns)
+        writer.finish()
+    return path
+
+
+def _message_index_time(path: Path, time_ns: int) -> Path:
+    """The first MessageIndex record's first time overwritten (opcode 0x07: u64 length,
+    u16 channel, u32 records length, then (u64 time, u64 offset) pairs)."""
+    data = bytearray(path.read_bytes())
+    position = 8
+    while data[position] != 0x07:
+        position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
+    struct.pack_into("<Q", data, position + 9 + 6, time_ns)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_a_message_time_past_int64_is_refused_not_wrapped(tmp_path):
+    path = _float32_mcap_at(tmp_path / "a.mcap", [10**18, 10**18 + 1, 2**64 - 1])
+    with pytest.raises(InputError, match="log_time is past int64 nanoseconds"):
+        read_recording(path)
+
+
+def test_inspect_leaves_out_a_message_index_whose_times_are_not_its_chunks(tmp_path):
+    from mocas_tools.inspect import inspect_paths
+    from mocas_tools.spec import load_spec
+
+    times = [10**18 + k * 10**9 for k in range(4)]
+    path = _message_index_time(_float32_mcap_at(tmp_path / "a.mcap", times), 2**64 - 2)
+    (entry,) = inspect_paths([path], load_spec("mocas")).recordings
+    assert (entry["start_ns"], entry["end_ns"]) == (times[0], times[-1]), entry
+
+
+HPM_FIXTURE = REPO / "tests" / "data" / "hpm_fixture.json"
+DEEP_JSON = "[" * 100_000
+
+
+def _hpm_with(tmp: Path, data: bytes | None = None, **objective) -> Path:
+    document = json.loads(HPM_FIXTURE.read_text())
+    document["sources"]["objective"].update(objective)
+    path = tmp / "hpm.json"
+    # 10**400 is valid JSON (an integer) that no float holds.
+    path.write_bytes(data if data is not None else json.dumps(document).encode())
+    return path
+
+
+def _load_hpm(path: Path):
+    from hpm_fit.model import HumanPerformanceModel
+
+    return HumanPerformanceModel.from_json(path)
+
+
+def _manifest_of(tmp: Path, text: str) -> Path:
+    (tmp / "artifact").mkdir()
+    (tmp / "artifact" / "manifest.json").write_text(text)
+    return tmp / "artifact"
+
+
+def _registry_of(tmp: Path, text: str) -> Path:
+    (tmp / "zoo").mkdir()
+    (tmp / "zoo" / "registry.json").write_text(text)
+    return tmp / "zoo"
+
+
+def _read_manifest(path: Path):
+    from mocas_tools.artifacts import read_manifest
+
+    return read_manifest(path)
+
+
+def _load_registry(path: Path):
+    from mocas_tools.zoo import load_registry
+
+    return load_registry(path)
+
+
+def _load_policy(path: Path):
+    from allocator.policy import load_policy
+
+    return load_policy(path, verify=False)
+
+
+def _policy_text(tmp: Path, text: str) -> Path:
+    folder = _policy(tmp)
+    (folder / "policy.json").write_text(text)
+    return folder
+
+
+HOSTILE_JSON = {
+    # name: (writer(tmp) -> path, reader, what the refusal says); each was an internal
+    # error (RecursionError, OverflowError, TypeError) before.
+    "hpm mu an integer of 400 digits": (lambda tmp: _hpm_with(tmp, mu=10**400), _load_hpm,
+                                        "a value is not a number"),
+    "hpm nested 100000 deep": (lambda tmp: _hpm_with(tmp, DEEP_JSON.encode()), _load_hpm,
+                               "the HPM is nested too deeply"),
+    "hpm not UTF-8": (lambda tmp: _hpm_with(tmp, b"\xff{}"), _load_hpm, "the HPM is not JSON"),
+    "manifest nested 100000 deep": (lambda tmp: _manifest_of(tmp, DEEP_JSON), _read_manifest,
+                                    "its manifest is nested too deeply"),
+    "registry nested 100000 deep": (lambda tmp: _registry_of(tmp, DEEP_JSON), _load_registry,
+                                    "the model registry is nested too deeply"),
+    "registry_version a string": (
+        lambda tmp: _registry_of(tmp, '{"registry_version": "1", "models": []}'),
+        _load_registry, "registry_version '1' is not a whole number"),
+    "policy config nested 100000 deep": (lambda tmp: _policy_text(tmp, DEEP_JSON),
+                                         _load_policy, "the policy config is nested too deeply"),
+}
+
+
+@pytest.mark.parametrize("case", list(HOSTILE_JSON))
+def test_a_hostile_json_document_is_one_input_error(tmp_path, case):
+    make, read, message = HOSTILE_JSON[case]
+    path = make(tmp_path)
+    with pytest.raises(InputError) as caught:
+        read(path)
+    text = str(caught.value)
+    assert "\n" not in text and str(tmp_path) in text, text
+    assert message in text, text

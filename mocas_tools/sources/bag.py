@@ -338,6 +338,9 @@ def _mcap_summary_topics(stream) -> list[TopicInfo] | None:
     counts = statistics.channel_message_counts
     if sum(counts.values()) != statistics.message_count:
         return None
+    if statistics.message_count and not (0 <= statistics.message_start_time
+                                         <= statistics.message_end_time < 2**63):
+        return None  # damaged times (u64 on disk): the messages' own are read instead
     for channel_id in counts:
         channel = summary.channels.get(channel_id)
         if channel is None or (channel.schema_id != 0

@@ -226,6 +226,8 @@ class _Collector:
         if (record_lengths < _MESSAGE_HEAD_BYTES).any():
             raise _Corrupt("a message record is shorter than its header")
         channel_ids = heads["channel_id"].astype(np.int64)
+        if (heads["log_time"] >= 2**63).any():  # u64 on disk; int64 would wrap it negative
+            raise _Corrupt("a message's log_time is past int64 nanoseconds")
         log_times = heads["log_time"].astype(np.int64)
         payload_starts = starts + _PREFIX_BYTES + _MESSAGE_HEAD_BYTES
         payload_lengths = record_lengths - _MESSAGE_HEAD_BYTES
