@@ -666,16 +666,6 @@ FOUND_BY_FUZZING = {
 }
 
 
-@pytest.mark.parametrize("case", list(FOUND_BY_FUZZING))
-def test_an_input_the_fuzzer_broke_is_one_input_error(tmp_path, case):
-    make, read, message = FOUND_BY_FUZZING[case]
-    path = make(tmp_path)
-    with pytest.raises(InputError) as caught:
-        read(path)
-    text = str(caught.value)
-    assert "\n" not in text and str(path) in text, text
-    assert message in text, text
-
 
 def _float32_mcap_at(path: Path, times_ns: list[int]) -> Path:
     """Float32 messages at ``times_ns`` (u64 on disk, so past int64 too), by the mcap
@@ -796,9 +786,9 @@ HOSTILE_JSON = {
 }
 
 
-@pytest.mark.parametrize("case", list(HOSTILE_JSON))
-def test_a_hostile_json_document_is_one_input_error(tmp_path, case):
-    make, read, message = HOSTILE_JSON[case]
+@pytest.mark.parametrize("case", [*FOUND_BY_FUZZING, *HOSTILE_JSON])
+def test_an_input_the_fuzzer_broke_is_one_input_error(tmp_path, case):
+    make, read, message = {**FOUND_BY_FUZZING, **HOSTILE_JSON}[case]
     path = make(tmp_path)
     with pytest.raises(InputError) as caught:
         read(path)

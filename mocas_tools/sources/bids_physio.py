@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import gzip
 import io
-import json
 import re
 from datetime import UTC, datetime
 from pathlib import Path
@@ -46,8 +45,8 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
-from mocas_tools.limits import (DECOMPRESSION_ERRORS, MAX_DOCUMENT_BYTES, check_rate,
-                                finite_float32, read_bounded, seconds_to_ns, shown)
+from mocas_tools.limits import (DECOMPRESSION_ERRORS, check_rate, finite_float32, read_bounded,
+                                read_json, seconds_to_ns, shown)
 from mocas_tools.sources import DecodedTopic, ReadOptions, Recording, RecordingInfo, wanted_keys
 from mocas_tools.sources.csv_source import sample_times_ns
 from mocas_tools.sources.markers import MarkerStream, marker_topic
@@ -112,16 +111,7 @@ def sidecar(path: Path) -> dict[str, Any]:
                          "it inherits): SamplingFrequency, StartTime and Columns are required")
     merged: dict[str, Any] = {}
     for file in files:
-        try:
-            with open(file, "rb") as handle:
-                text = read_bounded(handle, str(file), "the JSON sidecar", MAX_DOCUMENT_BYTES)
-            document = json.loads(text.decode("utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise InputError(f"{file}: not JSON ({err})") from err
-        except RecursionError:
-            raise InputError(f"{file}: not JSON this reader takes (nested too deeply)") from None
-        except OSError as err:
-            raise InputError(f"{file}: cannot read ({err.strerror})") from err
+        document = read_json(file, "the JSON sidecar")
         if not isinstance(document, dict):
             raise InputError(f"{file}: not a JSON object")
         merged.update(document)
