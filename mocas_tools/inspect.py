@@ -36,6 +36,7 @@ from typing import Any
 import pandas as pd
 
 from mocas_tools.errors import InputError
+from mocas_tools.limits import check_csv_header
 from mocas_tools.sources import (ReadOptions, RecordingInfo, TopicInfo, source_for, sources,
                                  topic_key)
 from mocas_tools.sources.bag import BagSource
@@ -295,6 +296,7 @@ def inspect_folder(folder: Path, spec: Spec, report: Report, trials: Path | None
     """A recordings folder: its trials table's rows (trials.csv, or ``trials``), their
     recordings, what each lacks, and what prepare would refuse."""
     path = folder / TRIALS_CSV if trials is None else trials
+    check_csv_header(path)
     try:
         table = pd.read_csv(path, dtype=str, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:

@@ -83,6 +83,31 @@ def read_json(path, what: str = "JSON document", error: type[InputError] = Input
         raise error(f"{path}: cannot read {what} ({err.strerror})") from err
 
 
+def check_csv_header(path, skip_lines: int = 0) -> None:
+    """Refuse, before pandas reads ``path``, a header line (after ``skip_lines``) over
+    `MAX_LINE_CHARS` or naming a column twice: pandas renames repeated names (``c``,
+    ``c.1``...) in time quadratic in their count, and a table whose column appears
+    twice has no one value for it."""
+    import csv
+
+    try:
+        with open(path, "rb") as handle:
+            for _ in range(skip_lines + 1):
+                line = handle.readline(MAX_LINE_CHARS + 1)
+    except OSError as err:
+        raise InputError(f"{path}: cannot read ({err.strerror})") from err
+    if len(line) > MAX_LINE_CHARS:
+        raise InputError(f"{path}: its header line exceeds the limit of {MAX_LINE_CHARS} "
+                         "characters (mocas_tools.limits.MAX_LINE_CHARS)")
+    text = line.decode("utf-8", errors="replace").lstrip("\ufeff")
+    seen: set[str] = set()
+    for name in next(csv.reader([text]), []):
+        name = name.strip()
+        if name and name in seen:
+            raise InputError(f"{path}: the header names column {shown(name)} twice")
+        seen.add(name)
+
+
 def check_declared(size: int, where: str, what: str, limit: int = MAX_DECODED_BYTES) -> int:
     """``size`` (as the input declares it) when it is within ``limit``; else refused."""
     if size > limit:

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
-from mocas_tools.limits import shown
+from mocas_tools.limits import check_csv_header, shown
 from mocas_tools.trial_times import with_time_columns
 from mocas_tools.windows import LABELS
 
@@ -86,6 +86,7 @@ def read_trials_table(folder: Path | str, label_rule="workload",
     path = Path(folder) if Path(folder).is_file() else Path(folder) / TRIALS_CSV
     if not path.is_file():
         raise InputError(f"{path}: no trials table (a recordings folder needs {TRIALS_CSV})")
+    check_csv_header(path)
     try:
         table = pd.read_csv(path, dtype={"participant": str, "recording": str, "namespace": str,
                                          "label": str})

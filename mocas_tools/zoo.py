@@ -52,7 +52,7 @@ from mocas_tools.artifacts import (
     sha256_file,
 )
 from mocas_tools.errors import InputError
-from mocas_tools.limits import read_json, shown
+from mocas_tools.limits import SHOWN_CHARS, read_json, shown
 
 REGISTRY_FILE = "registry.json"
 REGISTRY_VERSION = 1
@@ -102,6 +102,10 @@ def load_registry(root: Path | str | None = None) -> dict[str, Any]:
     registry = read_json(path, "the model registry")
     if not isinstance(registry, dict) or not isinstance(registry.get("models"), list):
         raise InputError(f"{path}: not a model registry (no 'models' list)")
+    for index, entry in enumerate(registry["models"]):
+        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+            raise InputError(f"{path}: models[{index}] {shown(entry)} is not a model entry "
+                             "(an object with a name)")
     version = registry.get("registry_version", 0)
     if isinstance(version, bool) or not isinstance(version, int):
         raise InputError(f"{path}: registry_version {shown(version)} is not a whole number")
@@ -337,7 +341,8 @@ def check(name: str, root: Path | str | None = None) -> Iterator[str]:
 
 
 def plain_summary(values: Mapping[str, Any], limit: int = 4) -> str:
-    plain = [f"{key}={value:.3g}" if isinstance(value, float) else f"{key}={value}"
+    plain = [f"{key}={value:.3g}" if isinstance(value, float) else
+             f"{key}={value[:SHOWN_CHARS] if isinstance(value, str) else shown(value)}"
              for key, value in values.items() if isinstance(value, (int, float, str))]
     return ",".join(plain[:limit]) or "-"
 
@@ -363,8 +368,12 @@ def metrics_summary(kind: str, metrics: Mapping[str, Any]) -> str:
 def describe(entry: Mapping[str, Any]) -> str:
     """An entry's model card in one line: name, kind, data, headline metrics."""
     kind = entry.get("kind", "?")
-    return (f"{entry['name']}\t{kind}\tdata: {data_summary(entry.get('trained_on', {}))}\t"
-            f"metrics: {metrics_summary(kind, entry.get('metrics', {}))}")
+    trained_on, metrics = entry.get("trained_on"), entry.get("metrics")
+    # A hand-edited entry may hold anything there: shown as no values, not an error.
+    trained_on = trained_on if isinstance(trained_on, dict) else {}
+    metrics = metrics if isinstance(metrics, dict) else {}
+    return (f"{entry['name']}\t{kind}\tdata: {data_summary(trained_on)}\t"
+            f"metrics: {metrics_summary(kind, metrics)}")
 
 
 def resolve_name_or_path(name_or_path: str | os.PathLike, root: Path | str | None = None

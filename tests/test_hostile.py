@@ -604,6 +604,11 @@ def _trials_with(tmp: Path, column: str, value: str) -> Path:
     return path
 
 
+def _text_file(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
 def _spec_with(tmp: Path, modality: str, top: str = "") -> Path:
     path = tmp / "spec.toml"
     path.write_text(f'name = "fuzz"\n{top}[modalities.m]\n{modality}\n')
@@ -649,6 +654,12 @@ FOUND_BY_FUZZING = {
                           "column trial: 1e+18 is past the int32 range"),
     "trials cameras 2^31": (lambda tmp: _trials_with(tmp, "cameras", str(2**31)), _read_trials,
                             f"column cameras: {2**31} is past the int32 range"),
+    "trials header naming a column 200000 times": (
+        lambda tmp: _text_file(tmp / "trials.csv", ",".join(["c"] * 200_000) + "\n1\n"),
+        _read_trials, "the header names column 'c' twice"),
+    "trials header of 2 MiB": (
+        lambda tmp: _text_file(tmp / "trials.csv", ",".join(f"c{i}" for i in range(300_000))),
+        _read_trials, "its header line exceeds the limit"),
     "spec channel_names a number": (
         lambda tmp: _spec_with(tmp, FLOAT32_TOPIC + "\nchannel_names = -1"), _load_spec,
         "'channel_names' must be a list of non-empty names, got -1"),
@@ -781,6 +792,9 @@ HOSTILE_JSON = {
     "registry_version a string": (
         lambda tmp: _registry_of(tmp, '{"registry_version": "1", "models": []}'),
         _load_registry, "registry_version '1' is not a whole number"),
+    "registry model entry a number": (
+        lambda tmp: _registry_of(tmp, '{"registry_version": 1, "models": [1e308]}'),
+        _load_registry, "models[0] 1e+308 is not a model entry"),
     "policy config nested 100000 deep": (lambda tmp: _policy_text(tmp, DEEP_JSON),
                                          _load_policy, "the policy config is nested too deeply"),
 }
@@ -795,3 +809,12 @@ def test_an_input_the_fuzzer_broke_is_one_input_error(tmp_path, case):
     text = str(caught.value)
     assert "\n" not in text and str(tmp_path) in text, text
     assert message in text, text
+
+
+def test_a_zoo_entry_of_odd_values_is_described_not_an_error():
+    from mocas_tools.zoo import describe
+
+    line = describe({"name": "m", "kind": "apm", "trained_on": [1], "metrics": "x",
+                     "description": 10**5000})
+    assert line.startswith("m\tapm\tdata: -\tmetrics: -"), line
+    assert describe({"name": "m", "trained_on": {"preset": 10**5000}}).count("an integer of")

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
-from mocas_tools.limits import shown
+from mocas_tools.limits import check_csv_header, shown
 from mocas_tools.sources import DecodedTopic, Recording, RecordingInfo, TopicInfo
 
 LABELS = ("low", "medium", "high")
@@ -49,6 +49,7 @@ def _read_csv(path: Path, header_rows: int = 0) -> pd.DataFrame:
     """Every cell as text; ``header_rows`` lines above the column names skipped."""
     if not path.is_file():
         raise InputError(f"{path}: CSV file does not exist")
+    check_csv_header(path, header_rows)
     try:
         return pd.read_csv(path, dtype=str, keep_default_na=False, skiprows=header_rows,
                            encoding="utf-8-sig")
