@@ -99,9 +99,13 @@ def check_csv_header(path, skip_lines: int = 0) -> None:
     if len(line) > MAX_LINE_CHARS:
         raise InputError(f"{path}: its header line exceeds the limit of {MAX_LINE_CHARS} "
                          "characters (mocas_tools.limits.MAX_LINE_CHARS)")
-    text = line.decode("utf-8", errors="replace").lstrip("\ufeff")
+    text = line.decode("utf-8", errors="replace").lstrip("\ufeff").rstrip("\r\n")
+    try:
+        names = next(csv.reader([text]), [])
+    except csv.Error:  # a line pandas reads its own way (a bare CR inside): left to it
+        return
     seen: set[str] = set()
-    for name in next(csv.reader([text]), []):
+    for name in names:
         name = name.strip()
         if name and name in seen:
             raise InputError(f"{path}: the header names column {shown(name)} twice")

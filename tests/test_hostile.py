@@ -627,6 +627,12 @@ def _read_trials(path: Path):
     return read_trials_table(path)
 
 
+def _read_csv_recording(path: Path):
+    from mocas_tools.sources.csv_source import read_csv_recording
+
+    return read_csv_recording(path, time_column="t")
+
+
 def _load_spec(path: Path):
     from mocas_tools.spec import load_spec
 
@@ -660,6 +666,12 @@ FOUND_BY_FUZZING = {
     "trials header of 2 MiB": (
         lambda tmp: _text_file(tmp / "trials.csv", ",".join(f"c{i}" for i in range(300_000))),
         _read_trials, "its header line exceeds the limit"),
+    "CSV list cell past float32": (
+        lambda tmp: _text_file(tmp / "rec.csv", 't,eeg\n0,"[1, 2]"\n1,"[1e39, 2]"\n'),
+        _read_csv_recording, "list cells: value 1e+39 at index 2 is outside float32's range"),
+    "CSV header naming a column twice": (
+        lambda tmp: _text_file(tmp / "rec.csv", "t,eeg,eeg\n0,1,2\n"),
+        _read_csv_recording, "the header names column 'eeg' twice"),
     "spec channel_names a number": (
         lambda tmp: _spec_with(tmp, FLOAT32_TOPIC + "\nchannel_names = -1"), _load_spec,
         "'channel_names' must be a list of non-empty names, got -1"),
@@ -818,3 +830,11 @@ def test_a_zoo_entry_of_odd_values_is_described_not_an_error():
                      "description": 10**5000})
     assert line.startswith("m\tapm\tdata: -\tmetrics: -"), line
     assert describe({"name": "m", "trained_on": {"preset": 10**5000}}).count("an integer of")
+
+
+def test_an_empty_decoded_topic_keeps_its_width():
+    from mocas_tools.sources import DecodedTopic, topic_arrays
+
+    for values, width in ((np.zeros((0, 3)), 3), (np.zeros(0), 1)):
+        topic = DecodedTopic("t", np.zeros(0, np.int64), values, "csv")
+        assert topic_arrays(topic)[1].shape == (0, width)

@@ -281,7 +281,9 @@ def topic_arrays(data: TopicData) -> tuple[np.ndarray, np.ndarray]:
 
     if isinstance(data, DecodedTopic):
         values = np.asarray(data.values)
-        return data.log_time_ns, values.reshape(len(values), -1).astype(np.float32)
+        # reshape(0, -1) has no width to infer: an empty topic keeps its own.
+        width = -1 if values.size else (values.shape[-1] if values.ndim > 1 else 1)
+        return data.log_time_ns, values.reshape(len(values), width).astype(np.float32)
     return data.log_time_ns, decode_topic(data)
 
 

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
-from mocas_tools.limits import check_csv_header, shown
+from mocas_tools.limits import check_csv_header, finite_float32, shown
 from mocas_tools.sources import DecodedTopic, Recording, RecordingInfo, TopicInfo
 
 LABELS = ("low", "medium", "high")
@@ -91,17 +91,17 @@ def parse_list_cells(cells: pd.Series, where: str, first_row: int = 2) -> np.nda
     if width == 0:
         return out
     try:
-        values = np.array(",".join(flat_cells).split(","), dtype=np.float32)
+        values = np.array(",".join(flat_cells).split(","), dtype=np.float64)
     except ValueError as err:
         # Only on failure: find the first bad cell, so the message names its row.
         for row, cell in enumerate(flat_cells):
             try:
-                np.array(cell.split(","), dtype=np.float32)
+                np.array(cell.split(","), dtype=np.float64)
             except ValueError:
                 raise InputError(f"{where}: row {rows[row]}: list cell "
                                  f"{shown(filled.iloc[row])} holds a non-number") from err
         raise InputError(f"{where}: a list cell holds a non-number ({err})") from err
-    out[~blank] = values.reshape(len(filled), width)
+    out[~blank] = finite_float32(values, where, "list cells").reshape(len(filled), width)
     return out
 
 
