@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from mocas_tools.errors import InputError
-from mocas_tools.limits import read_json
+from mocas_tools.limits import read_json, shown
 
 SOURCES = ("objective", "subjective")
 SLOPE_RULES = ("fitted", "unit")
@@ -127,13 +127,23 @@ class SourceModel:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "source") -> SourceModel:
+        def number(key: str, value: Any) -> float:
+            # float(True) is 1.0, float("1e3") 1000.0: neither is a number JSON wrote.
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise InputError(f"{where}: {key} {shown(value)} is not a number")
+            return float(value)
+
         def interval(key: str) -> tuple[float, float] | None:
             value = data.get(key)
             if value is None:
                 return None
-            if len(value) != 2:
-                raise InputError(f"{where}: {key} must be [low, high], got {value!r}")
-            return (float(value[0]), float(value[1]))
+            if not isinstance(value, list | tuple) or len(value) != 2:
+                raise InputError(f"{where}: {key} must be [low, high], got {shown(value)}")
+            low, high = number(key, value[0]), number(key, value[1])
+            if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+                raise InputError(f"{where}: {key} must be [low, high] of finite numbers, low "
+                                 f"first, got {shown(value)}")
+            return (low, high)
 
         missing = [key for key in ("mu", "sigma", "A", "cwl_range", "cwl_per_camera") if key not in data]
         if missing:
@@ -149,9 +159,10 @@ class SourceModel:
             reasons = ["flagged degenerate in the file"]
         try:
             return cls(
-                mu=float(data["mu"]), sigma=float(data["sigma"]), A=float(data["A"]),
-                cwl_range=(float(cwl_range[0]), float(cwl_range[1])),
-                cwl_per_camera=float(data["cwl_per_camera"]),
+                mu=number("mu", data["mu"]), sigma=number("sigma", data["sigma"]),
+                A=number("A", data["A"]),
+                cwl_range=(number("cwl_range", cwl_range[0]), number("cwl_range", cwl_range[1])),
+                cwl_per_camera=number("cwl_per_camera", data["cwl_per_camera"]),
                 r2=float("nan") if data.get("r2") is None else float(data["r2"]),
                 n_points=int(data.get("n_points", 0)),
                 mu_ci=interval("mu_ci"), sigma_ci=interval("sigma_ci"), A_ci=interval("A_ci"),

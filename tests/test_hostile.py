@@ -794,6 +794,10 @@ HOSTILE_JSON = {
     # error (RecursionError, OverflowError, TypeError) before.
     "hpm mu an integer of 400 digits": (lambda tmp: _hpm_with(tmp, mu=10**400), _load_hpm,
                                         "a value is not a number"),
+    "hpm sigma true": (lambda tmp: _hpm_with(tmp, sigma=True), _load_hpm,
+                       "sources.objective: sigma True is not a number"),
+    "hpm sigma_ci high before low": (lambda tmp: _hpm_with(tmp, sigma_ci=[0.8, -1]), _load_hpm,
+                                     "sigma_ci must be [low, high] of finite numbers, low first"),
     "hpm nested 100000 deep": (lambda tmp: _hpm_with(tmp, DEEP_JSON.encode()), _load_hpm,
                                "the HPM is nested too deeply"),
     "hpm not UTF-8": (lambda tmp: _hpm_with(tmp, b"\xff{}"), _load_hpm, "the HPM is not JSON"),
@@ -832,9 +836,13 @@ def test_a_zoo_entry_of_odd_values_is_described_not_an_error():
     assert describe({"name": "m", "trained_on": {"preset": 10**5000}}).count("an integer of")
 
 
-def test_an_empty_decoded_topic_keeps_its_width():
+def test_topic_arrays_keeps_an_empty_topics_width_and_refuses_values_past_float32():
     from mocas_tools.sources import DecodedTopic, topic_arrays
 
     for values, width in ((np.zeros((0, 3)), 3), (np.zeros(0), 1)):
         topic = DecodedTopic("t", np.zeros(0, np.int64), values, "csv")
         assert topic_arrays(topic)[1].shape == (0, width)
+    # Numbers past float32 are refused, not made inf (values as a reader returns them).
+    topic = DecodedTopic("t", np.zeros(2, np.int64), np.array([1.0, 1e39]), "csv")
+    with pytest.raises(InputError, match="topic 't': values: value 1e[+]39 at index 1, 0"):
+        topic_arrays(topic)

@@ -527,6 +527,15 @@ FOUND_BY_FUZZING = {
     "E4 row of 200000 cells": (lambda tmp: _e4_with_lines(
         tmp, "EDA.csv", lambda ls: ls[:2] + [",".join(["1"] * 200_000)] + ls[2:]),
         "EDA.csv: row 3 holds 200000 values, over the 1000"),
+    "E4 sample past float32": (lambda tmp: _e4_with_lines(
+        tmp, "EDA.csv", lambda ls: ls[:3] + ["3.5e38"] + ls[4:]),
+        "EDA.csv: samples: value 3.5e+38 at index 1, 0 is outside float32's range"),
+    "E4 beat interval past float32": (lambda tmp: _e4_with_lines(
+        tmp, "IBI.csv", lambda ls: ls[:2] + [ls[2].split(",")[0] + ",1e39"] + ls[3:]),
+        "IBI.csv: intervals: value 1e+39 at index 1 is outside float32's range"),
+    "E4 rate of 1e300 Hz": (lambda tmp: _e4_with_lines(
+        tmp, "BVP.csv", lambda ls: ls[:1] + ["1e300"] + ls[2:]),
+        "BVP.csv: row 2: rate 1e+300 is not a number of Hz"),
     "BIDS acq_time in the year 9924": (lambda tmp: _scans_acq_time(
         _bids(tmp), "9924-05-14T14:31:05.5"), "run past the times int64 nanoseconds hold"),
 }

@@ -278,12 +278,14 @@ def topic_arrays(data: TopicData) -> tuple[np.ndarray, np.ndarray]:
     import numpy as np
 
     from mocas_tools.decode import decode_topic
+    from mocas_tools.limits import finite_float32, shown
 
     if isinstance(data, DecodedTopic):
         values = np.asarray(data.values)
         # reshape(0, -1) has no width to infer: an empty topic keeps its own.
         width = -1 if values.size else (values.shape[-1] if values.ndim > 1 else 1)
-        return data.log_time_ns, values.reshape(len(values), width).astype(np.float32)
+        return data.log_time_ns, finite_float32(values.reshape(len(values), width),
+                                                f"topic {shown(data.topic)}", "values")
     return data.log_time_ns, decode_topic(data)
 
 

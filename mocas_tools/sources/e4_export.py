@@ -40,7 +40,8 @@ import pandas as pd
 
 from mocas_tools.decode import EMPTY, FLOAT32, FLOAT32_MULTI_ARRAY
 from mocas_tools.errors import InputError
-from mocas_tools.limits import DECOMPRESSION_ERRORS, check_declared, read_bounded, shown
+from mocas_tools.limits import (DECOMPRESSION_ERRORS, check_declared, check_rate, finite_float32,
+                                read_bounded, shown)
 from mocas_tools.sources.csv_source import (check_time_order, parse_time_ns,
                                             sample_times_ns, time_text_ns)
 from mocas_tools.sources import DecodedTopic, ReadOptions, Recording, RecordingInfo, wanted_keys
@@ -313,9 +314,10 @@ def parse_signal_file(data: bytes, entry: E4File, where: str) -> DecodedTopic:
         rate = float("nan")
     if not np.isfinite(rate) or rate <= 0:
         raise InputError(f"{where}: row 2: rate {shown(rate_text)} is not a positive number of Hz")
+    check_rate(rate, where, "row 2: rate")
     values = _signal_values(text, entry.columns, where)
     return DecodedTopic(entry.topic, sample_times_ns(start_ns, len(values), rate, where),
-                        values.astype(np.float32), entry.type_name)
+                        finite_float32(values, where, "samples"), entry.type_name)
 
 
 def parse_ibi_file(data: bytes, where: str) -> DecodedTopic:
@@ -330,8 +332,8 @@ def parse_ibi_file(data: bytes, where: str) -> DecodedTopic:
     offsets = check_time_order(parse_time_ns(beats[0], "s", f"{where}: column 1"),
                                f"{where}: column 1")
     intervals = _numbers(beats[[1]], 1, where)[:, 0]
-    return DecodedTopic(entry.topic, start_ns + offsets, intervals.astype(np.float32)[:, None],
-                        entry.type_name)
+    return DecodedTopic(entry.topic, start_ns + offsets,
+                        finite_float32(intervals, where, "intervals")[:, None], entry.type_name)
 
 
 def parse_tags_file(data: bytes, where: str) -> DecodedTopic:

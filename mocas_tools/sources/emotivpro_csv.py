@@ -39,7 +39,7 @@ import pandas as pd
 
 from mocas_tools.decode import FLOAT32_MULTI_ARRAY
 from mocas_tools.errors import InputError
-from mocas_tools.limits import shown
+from mocas_tools.limits import finite_float32, shown
 from mocas_tools.sources.csv_source import parse_time_ns
 from mocas_tools.sources import DecodedTopic, ReadOptions, Recording, RecordingInfo, wanted_keys
 
@@ -201,7 +201,8 @@ def read_emotivpro_csv(path: Path | str, topics: Iterable[str] | None = None
         out = np.full((len(rows), len(columns)), np.nan, dtype=np.float32)
         for index, column in enumerate(columns):
             if column is not None:
-                out[:, index] = frame[column].to_numpy(dtype=np.float64)[rows]
+                out[:, index] = finite_float32(frame[column].to_numpy(dtype=np.float64)[rows],
+                                               str(path), f"column {shown(column)}")
         result[stream.topic] = DecodedTopic(stream.topic, np.asarray(times, np.int64), out,
                                             FLOAT32_MULTI_ARRAY)
     return result
