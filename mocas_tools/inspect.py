@@ -134,7 +134,7 @@ def _db3_spans(path: Path) -> dict[str, tuple[int, int]] | None:
                 "SELECT topics.name, MIN(messages.timestamp), MAX(messages.timestamp) "
                 "FROM messages JOIN topics ON messages.topic_id = topics.id "
                 "GROUP BY topics.id").fetchall()
-    except sqlite3.DatabaseError:
+    except (sqlite3.DatabaseError, UnicodeDecodeError):
         return None
     return {name: (int(first), int(last)) for name, first, last in rows
             if isinstance(first, int) and isinstance(last, int)}

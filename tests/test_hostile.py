@@ -331,6 +331,15 @@ def _corrupt_deflate(tmp_path: Path) -> Path:
     return path
 
 
+def _schema_not_utf8(path: Path) -> Path:
+    """Damaged bytes in the messages table's name as sqlite_master's row stores it
+    (type, name, tbl_name, ..., the CREATE TABLE text)."""
+    data = path.read_bytes()
+    assert data.count(b"tablemessagesmessages") == 1
+    path.write_bytes(data.replace(b"tablemessagesmessages", b"table\xc8\xffssagesmessages"))
+    return path
+
+
 def _fifo(tmp_path: Path) -> Path:
     path = tmp_path / "live.mcap"
     os.mkfifo(path)
@@ -346,6 +355,8 @@ BROKEN_RECORDINGS = {
     "db3 text timestamp": (lambda tmp: db3(tmp / "a.db3", messages=[(1, "noon", b"\0\1\0\0")]),
                            r"timestamp 'noon' is not an integer"),
     "a FIFO": (_fifo, r"not a regular file or folder"),
+    "db3 schema text not UTF-8": (lambda tmp: _schema_not_utf8(db3(tmp / "a.db3")),
+                                  r"unreadable .db3 bag \('utf-8' codec can't decode"),
 }
 
 

@@ -373,7 +373,7 @@ def _db3_topics(source: Path | bytes, where: str) -> list[TopicInfo] | None:
             mistyped = connection.execute(
                 "SELECT COUNT(*) FROM messages WHERE typeof(topic_id) != 'integer' "
                 "OR typeof(timestamp) != 'integer'").fetchone()[0]
-    except sqlite3.DatabaseError:
+    except (sqlite3.DatabaseError, UnicodeDecodeError):
         return None
     if mistyped or not all(type(name) is str and type(type_name) is str
                and all(type(t) is int for t in (start, end) if t is not None)

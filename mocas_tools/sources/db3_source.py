@@ -144,8 +144,8 @@ def read_db3_data(source: Path | bytes, where: str, topics: Iterable[str] | None
     try:
         with connect_read_only(source) as connection:
             return _read(connection, where, wanted_keys(topics), damage, offset)
-    except sqlite3.Error as err:
-        raise InputError(f"{where}: unreadable .db3 bag ({err})") from err
+    except (sqlite3.Error, UnicodeDecodeError) as err:  # the latter: damaged schema text
+        raise InputError(f"{where}: unreadable .db3 bag ({' '.join(str(err).split())})") from err
 
 
 def _read(connection: sqlite3.Connection, where: str, wanted: set[str] | None,
