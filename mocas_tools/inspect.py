@@ -36,6 +36,7 @@ from typing import Any
 import pandas as pd
 
 from mocas_tools.errors import InputError
+from mocas_tools.limits import check_csv_header
 from mocas_tools.sources import (ReadOptions, RecordingInfo, TopicInfo, source_for, sources,
                                  topic_key)
 from mocas_tools.sources.bag import BagSource
@@ -95,7 +96,11 @@ def _mcap_spans(path: Path) -> dict[str, tuple[int, int]] | None:
                     record = next(StreamReader(handle, skip_magic=True).records)
                     if not isinstance(record, MessageIndex):
                         return None
-                    times += [time for time, _ in record.records]
+                    held_times = [time for time, _ in record.records]
+                    if held_times and not (chunk.message_start_time <= min(held_times)
+                                           and max(held_times) <= chunk.message_end_time):
+                        return None  # a damaged index: its times are not its chunk's
+                    times += held_times
                 if not times:
                     continue
                 topic = summary.channels[channel_id].topic
@@ -129,7 +134,7 @@ def _db3_spans(path: Path) -> dict[str, tuple[int, int]] | None:
                 "SELECT topics.name, MIN(messages.timestamp), MAX(messages.timestamp) "
                 "FROM messages JOIN topics ON messages.topic_id = topics.id "
                 "GROUP BY topics.id").fetchall()
-    except sqlite3.DatabaseError:
+    except (sqlite3.DatabaseError, UnicodeDecodeError):
         return None
     return {name: (int(first), int(last)) for name, first, last in rows
             if isinstance(first, int) and isinstance(last, int)}
@@ -291,6 +296,7 @@ def inspect_folder(folder: Path, spec: Spec, report: Report, trials: Path | None
     """A recordings folder: its trials table's rows (trials.csv, or ``trials``), their
     recordings, what each lacks, and what prepare would refuse."""
     path = folder / TRIALS_CSV if trials is None else trials
+    check_csv_header(path)
     try:
         table = pd.read_csv(path, dtype=str, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:

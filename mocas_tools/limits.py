@@ -36,6 +36,9 @@ MAX_DOCUMENT_BYTES = 16 * 2**20
 # One header line of a text recording (a column-name line of a thousand channels is
 # tens of KiB).
 MAX_LINE_CHARS = 2**20
+# Channels of one modality a spec or a header may declare (a high-density EEG cap
+# has 256; a landmark list column ~1400 values).
+MAX_CHANNELS = 2**16
 # Sample rates a header may declare: times are int64 ns, so a period under 1 ns has
 # no time of its own, and one over 31 years is no recording's.
 MAX_RATE_HZ = 1e9
@@ -58,6 +61,55 @@ def _too_large(where: str, what: str, size: int | None, limit: int) -> InputErro
     name = "MAX_DOCUMENT_BYTES" if limit == MAX_DOCUMENT_BYTES else "MAX_DECODED_BYTES"
     return InputError(f"{where}: {what} {found} the limit of {size_text(limit)} "
                       f"(mocas_tools.limits.{name})")
+
+
+def read_json(path, what: str = "JSON document", error: type[InputError] = InputError):
+    """The JSON document at ``path`` (a manifest, a registry, an hpm.json...), read
+    within `MAX_DOCUMENT_BYTES`; unreadable, not UTF-8, not JSON or nested too deeply
+    for Python's parser is one ``error`` line naming the file."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            data = read_bounded(handle, str(path), what, MAX_DOCUMENT_BYTES)
+        return json.loads(data.decode("utf-8"))
+    except InputError as err:
+        raise error(str(err)) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise error(f"{path}: {what} is not JSON ({' '.join(str(err).split())})") from err
+    except RecursionError:
+        raise error(f"{path}: {what} is nested too deeply to read") from None
+    except OSError as err:
+        raise error(f"{path}: cannot read {what} ({err.strerror})") from err
+
+
+def check_csv_header(path, skip_lines: int = 0) -> None:
+    """Refuse, before pandas reads ``path``, a header line (after ``skip_lines``) over
+    `MAX_LINE_CHARS` or naming a column twice: pandas renames repeated names (``c``,
+    ``c.1``...) in time quadratic in their count, and a table whose column appears
+    twice has no one value for it."""
+    import csv
+
+    try:
+        with open(path, "rb") as handle:
+            for _ in range(skip_lines + 1):
+                line = handle.readline(MAX_LINE_CHARS + 1)
+    except OSError as err:
+        raise InputError(f"{path}: cannot read ({err.strerror})") from err
+    if len(line) > MAX_LINE_CHARS:
+        raise InputError(f"{path}: its header line exceeds the limit of {MAX_LINE_CHARS} "
+                         "characters (mocas_tools.limits.MAX_LINE_CHARS)")
+    text = line.decode("utf-8", errors="replace").lstrip("\ufeff").rstrip("\r\n")
+    try:
+        names = next(csv.reader([text]), [])
+    except csv.Error:  # a line pandas reads its own way (a bare CR inside): left to it
+        return
+    seen: set[str] = set()
+    for name in names:
+        name = name.strip()
+        if name and name in seen:
+            raise InputError(f"{path}: the header names column {shown(name)} twice")
+        seen.add(name)
 
 
 def check_declared(size: int, where: str, what: str, limit: int = MAX_DECODED_BYTES) -> int:

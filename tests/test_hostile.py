@@ -301,6 +301,15 @@ def _corrupt_deflate(tmp_path: Path) -> Path:
     return path
 
 
+def _schema_not_utf8(path: Path) -> Path:
+    """Damaged bytes in the messages table's name as sqlite_master's row stores it
+    (type, name, tbl_name, ..., the CREATE TABLE text)."""
+    data = path.read_bytes()
+    assert data.count(b"tablemessagesmessages") == 1
+    path.write_bytes(data.replace(b"tablemessagesmessages", b"table\xc8\xffssagesmessages"))
+    return path
+
+
 def _fifo(tmp_path: Path) -> Path:
     path = tmp_path / "live.mcap"
     os.mkfifo(path)
@@ -316,6 +325,8 @@ BROKEN_RECORDINGS = {
     "db3 text timestamp": (lambda tmp: db3(tmp / "a.db3", messages=[(1, "noon", b"\0\1\0\0")]),
                            r"timestamp 'noon' is not an integer"),
     "a FIFO": (_fifo, r"not a regular file or folder"),
+    "db3 schema text not UTF-8": (lambda tmp: _schema_not_utf8(db3(tmp / "a.db3")),
+                                  r"unreadable .db3 bag \('utf-8' codec can't decode"),
 }
 
 
@@ -550,3 +561,271 @@ def test_zstd_frames_are_all_read_and_a_lying_frame_is_refused():
         limits.zstd_decompress(two, "f", "chunk", expected=999)
     with pytest.raises(InputError, match="its zstd frame says 1000 bytes, its header 999"):
         limits.zstd_decompress(compressor.compress(b"a" * 1000), "f", "chunk", expected=999)
+
+
+# ---------------------------------------------------------------- found by fuzzing
+
+def _metadata_with(tmp: Path, **fields: str) -> Path:
+    """A one-file bag's metadata.yaml with ``fields`` (YAML text) in place of its own."""
+    values = {"version": "5", "storage_identifier": "mcap", "relative_file_paths": "[b.mcap]",
+              "duration": "{nanoseconds: 1}",
+              "starting_time": "{nanoseconds_since_epoch: 1}", "message_count": "1",
+              "topics_with_message_count": "[{topic_metadata: {name: /a, type: "
+                                           "std_msgs/msg/Float32}, message_count: 1}]",
+              **fields}
+    path = tmp / "metadata.yaml"
+    path.write_text("rosbag2_bagfile_information:\n"
+                    + "".join(f"  {key}: {text}\n" for key, text in values.items()))
+    return path
+
+
+def _trials_with(tmp: Path, column: str, value: str) -> Path:
+    header = ["participant", "trial", "recording", "start_ns", "end_ns", "workload", "cameras"]
+    row = dict(zip(header, ["P01", "1", "a.mcap", "1000", "2000", "low", "2"]), **{column: value})
+    path = tmp / "trials.csv"
+    path.write_text(",".join(header) + "\n" + ",".join(row[c] for c in header) + "\n")
+    return path
+
+
+def _text_file(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def _spec_with(tmp: Path, modality: str, top: str = "") -> Path:
+    path = tmp / "spec.toml"
+    path.write_text(f'name = "fuzz"\n{top}[modalities.m]\n{modality}\n')
+    return path
+
+
+def _parse_metadata(path: Path):
+    from mocas_tools.sources.rosbag2 import parse_metadata
+
+    return parse_metadata(path)
+
+
+def _read_trials(path: Path):
+    from mocas_tools.trials import read_trials_table
+
+    return read_trials_table(path)
+
+
+def _read_csv_recording(path: Path):
+    from mocas_tools.sources.csv_source import read_csv_recording
+
+    return read_csv_recording(path, time_column="t")
+
+
+def _load_spec(path: Path):
+    from mocas_tools.spec import load_spec
+
+    return load_spec(path)
+
+
+FLOAT32_TOPIC = 'topic = "/a"\ntype = "std_msgs/msg/Float32"\nnative_rate_hz = 4'
+FOUND_BY_FUZZING = {
+    # name: (writer(tmp) -> path, reader, what the refusal says); each was an internal
+    # error (or a silently wrong value) before.
+    "metadata duration past int64": (
+        lambda tmp: _metadata_with(tmp, duration="{nanoseconds: 99999999999999999999999}"),
+        _parse_metadata, "duration.nanoseconds 99999999999999999999999 is not a time"),
+    "metadata negative start": (
+        lambda tmp: _metadata_with(tmp, starting_time="{nanoseconds_since_epoch: -5}"),
+        _parse_metadata, "starting_time.nanoseconds_since_epoch -5 is not a time"),
+    "metadata negative message_count": (
+        lambda tmp: _metadata_with(tmp, message_count="-3"), _parse_metadata,
+        "message_count -3 is not a count of messages"),
+    "metadata negative topic count": (
+        lambda tmp: _metadata_with(tmp, topics_with_message_count=(
+            "[{topic_metadata: {name: /a}, message_count: -2}]")), _parse_metadata,
+        "topic /a: message_count -2 is not a whole number from 0"),
+    "trials trial 1e18": (lambda tmp: _trials_with(tmp, "trial", "1e18"), _read_trials,
+                          "column trial: 1e+18 is past the int32 range"),
+    "trials cameras 2^31": (lambda tmp: _trials_with(tmp, "cameras", str(2**31)), _read_trials,
+                            f"column cameras: {2**31} is past the int32 range"),
+    "trials header naming a column 200000 times": (
+        lambda tmp: _text_file(tmp / "trials.csv", ",".join(["c"] * 200_000) + "\n1\n"),
+        _read_trials, "the header names column 'c' twice"),
+    "trials header of 2 MiB": (
+        lambda tmp: _text_file(tmp / "trials.csv", ",".join(f"c{i}" for i in range(300_000))),
+        _read_trials, "its header line exceeds the limit"),
+    "CSV list cell past float32": (
+        lambda tmp: _text_file(tmp / "rec.csv", 't,eeg\n0,"[1, 2]"\n1,"[1e39, 2]"\n'),
+        _read_csv_recording, "list cells: value 1e+39 at index 2 is outside float32's range"),
+    "CSV header naming a column twice": (
+        lambda tmp: _text_file(tmp / "rec.csv", "t,eeg,eeg\n0,1,2\n"),
+        _read_csv_recording, "the header names column 'eeg' twice"),
+    "spec channel_names a number": (
+        lambda tmp: _spec_with(tmp, FLOAT32_TOPIC + "\nchannel_names = -1"), _load_spec,
+        "'channel_names' must be a list of non-empty names, got -1"),
+    "spec channel_names a string": (
+        lambda tmp: _spec_with(tmp, FLOAT32_TOPIC + '\nchannel_names = "x"'), _load_spec,
+        "'channel_names' must be a list of non-empty names, got 'x'"),
+    "spec topics a string": (
+        lambda tmp: _spec_with(tmp, 'topics = "/abc"\ntype = "std_msgs/msg/Float32"\n'
+                                    "native_rate_hz = 4"), _load_spec,
+        "'topics' (or 'columns') must be a list of names, got '/abc'"),
+    "windowed spec of 10^12 channels": (
+        lambda tmp: _spec_with(tmp, "channels = 1000000000000\nsamples = 4",
+                               top='layout = "husformer-csv"\n'), _load_spec,
+        "1000000000000 channels, over the limit of 65536"),
+}
+
+
+
+def _float32_mcap_at(path: Path, times_ns: list[int]) -> Path:
+    """Float32 messages at ``times_ns`` (u64 on disk, so past int64 too), by the mcap
+    library's writer."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as handle:
+        writer = Writer(handle)
+        writer.start("ros2", "test")
+        schema = writer.register_schema(FLOAT32, "ros2msg", MSG_DEFINITIONS[FLOAT32].encode())
+        channel = writer.register_channel("/sensor/value", "cdr", schema)
+        for time_ns, payload in zip(times_ns, float32_encode(np.arange(len(times_ns)))):
+            writer.add_message(channel, time_ns, payload.tobytes(), time_ns)
+        writer.finish()
+    return path
+
+
+def _message_index_time(path: Path, time_ns: int) -> Path:
+    """The first MessageIndex record's first time overwritten (opcode 0x07: u64 length,
+    u16 channel, u32 records length, then (u64 time, u64 offset) pairs)."""
+    data = bytearray(path.read_bytes())
+    position = 8
+    while data[position] != 0x07:
+        position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
+    struct.pack_into("<Q", data, position + 9 + 6, time_ns)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_a_message_time_past_int64_is_refused_not_wrapped(tmp_path):
+    path = _float32_mcap_at(tmp_path / "a.mcap", [10**18, 10**18 + 1, 2**64 - 1])
+    with pytest.raises(InputError, match="log_time is past int64 nanoseconds"):
+        read_recording(path)
+
+
+def test_inspect_leaves_out_a_message_index_whose_times_are_not_its_chunks(tmp_path):
+    from mocas_tools.inspect import inspect_paths
+    from mocas_tools.spec import load_spec
+
+    times = [10**18 + k * 10**9 for k in range(4)]
+    path = _message_index_time(_float32_mcap_at(tmp_path / "a.mcap", times), 2**64 - 2)
+    (entry,) = inspect_paths([path], load_spec("mocas")).recordings
+    assert (entry["start_ns"], entry["end_ns"]) == (times[0], times[-1]), entry
+
+
+HPM_FIXTURE = REPO / "tests" / "data" / "hpm_fixture.json"
+DEEP_JSON = "[" * 100_000
+
+
+def _hpm_with(tmp: Path, data: bytes | None = None, **objective) -> Path:
+    document = json.loads(HPM_FIXTURE.read_text())
+    document["sources"]["objective"].update(objective)
+    path = tmp / "hpm.json"
+    # 10**400 is valid JSON (an integer) that no float holds.
+    path.write_bytes(data if data is not None else json.dumps(document).encode())
+    return path
+
+
+def _load_hpm(path: Path):
+    from hpm_fit.model import HumanPerformanceModel
+
+    return HumanPerformanceModel.from_json(path)
+
+
+def _manifest_of(tmp: Path, text: str) -> Path:
+    (tmp / "artifact").mkdir()
+    (tmp / "artifact" / "manifest.json").write_text(text)
+    return tmp / "artifact"
+
+
+def _registry_of(tmp: Path, text: str) -> Path:
+    (tmp / "zoo").mkdir()
+    (tmp / "zoo" / "registry.json").write_text(text)
+    return tmp / "zoo"
+
+
+def _read_manifest(path: Path):
+    from mocas_tools.artifacts import read_manifest
+
+    return read_manifest(path)
+
+
+def _load_registry(path: Path):
+    from mocas_tools.zoo import load_registry
+
+    return load_registry(path)
+
+
+def _load_policy(path: Path):
+    from allocator.policy import load_policy
+
+    return load_policy(path, verify=False)
+
+
+def _policy_text(tmp: Path, text: str) -> Path:
+    folder = _policy(tmp)
+    (folder / "policy.json").write_text(text)
+    return folder
+
+
+HOSTILE_JSON = {
+    # name: (writer(tmp) -> path, reader, what the refusal says); each was an internal
+    # error (RecursionError, OverflowError, TypeError) before.
+    "hpm mu an integer of 400 digits": (lambda tmp: _hpm_with(tmp, mu=10**400), _load_hpm,
+                                        "a value is not a number"),
+    "hpm sigma true": (lambda tmp: _hpm_with(tmp, sigma=True), _load_hpm,
+                       "sources.objective: sigma True is not a number"),
+    "hpm sigma_ci high before low": (lambda tmp: _hpm_with(tmp, sigma_ci=[0.8, -1]), _load_hpm,
+                                     "sigma_ci must be [low, high] of finite numbers, low first"),
+    "hpm nested 100000 deep": (lambda tmp: _hpm_with(tmp, DEEP_JSON.encode()), _load_hpm,
+                               "the HPM is nested too deeply"),
+    "hpm not UTF-8": (lambda tmp: _hpm_with(tmp, b"\xff{}"), _load_hpm, "the HPM is not JSON"),
+    "manifest nested 100000 deep": (lambda tmp: _manifest_of(tmp, DEEP_JSON), _read_manifest,
+                                    "its manifest is nested too deeply"),
+    "registry nested 100000 deep": (lambda tmp: _registry_of(tmp, DEEP_JSON), _load_registry,
+                                    "the model registry is nested too deeply"),
+    "registry_version a string": (
+        lambda tmp: _registry_of(tmp, '{"registry_version": "1", "models": []}'),
+        _load_registry, "registry_version '1' is not a whole number"),
+    "registry model entry a number": (
+        lambda tmp: _registry_of(tmp, '{"registry_version": 1, "models": [1e308]}'),
+        _load_registry, "models[0] 1e+308 is not a model entry"),
+    "policy config nested 100000 deep": (lambda tmp: _policy_text(tmp, DEEP_JSON),
+                                         _load_policy, "the policy config is nested too deeply"),
+}
+
+
+@pytest.mark.parametrize("case", [*FOUND_BY_FUZZING, *HOSTILE_JSON])
+def test_an_input_the_fuzzer_broke_is_one_input_error(tmp_path, case):
+    make, read, message = {**FOUND_BY_FUZZING, **HOSTILE_JSON}[case]
+    path = make(tmp_path)
+    with pytest.raises(InputError) as caught:
+        read(path)
+    text = str(caught.value)
+    assert "\n" not in text and str(tmp_path) in text, text
+    assert message in text, text
+
+
+def test_a_zoo_entry_of_odd_values_is_described_not_an_error():
+    from mocas_tools.zoo import describe
+
+    line = describe({"name": "m", "kind": "apm", "trained_on": [1], "metrics": "x",
+                     "description": 10**5000})
+    assert line.startswith("m\tapm\tdata: -\tmetrics: -"), line
+    assert describe({"name": "m", "trained_on": {"preset": 10**5000}}).count("an integer of")
+
+
+def test_topic_arrays_keeps_an_empty_topics_width_and_refuses_values_past_float32():
+    from mocas_tools.sources import DecodedTopic, topic_arrays
+
+    for values, width in ((np.zeros((0, 3)), 3), (np.zeros(0), 1)):
+        topic = DecodedTopic("t", np.zeros(0, np.int64), values, "csv")
+        assert topic_arrays(topic)[1].shape == (0, width)
+    # Numbers past float32 are refused, not made inf (values as a reader returns them).
+    topic = DecodedTopic("t", np.zeros(2, np.int64), np.array([1.0, 1e39]), "csv")
+    with pytest.raises(InputError, match="topic 't': values: value 1e[+]39 at index 1, 0"):
+        topic_arrays(topic)

@@ -338,6 +338,9 @@ def _mcap_summary_topics(stream) -> list[TopicInfo] | None:
     counts = statistics.channel_message_counts
     if sum(counts.values()) != statistics.message_count:
         return None
+    if statistics.message_count and not (0 <= statistics.message_start_time
+                                         <= statistics.message_end_time < 2**63):
+        return None  # damaged times (u64 on disk): the messages' own are read instead
     for channel_id in counts:
         channel = summary.channels.get(channel_id)
         if channel is None or (channel.schema_id != 0
@@ -370,7 +373,7 @@ def _db3_topics(source: Path | bytes, where: str) -> list[TopicInfo] | None:
             mistyped = connection.execute(
                 "SELECT COUNT(*) FROM messages WHERE typeof(topic_id) != 'integer' "
                 "OR typeof(timestamp) != 'integer'").fetchone()[0]
-    except sqlite3.DatabaseError:
+    except (sqlite3.DatabaseError, UnicodeDecodeError):
         return None
     if mistyped or not all(type(name) is str and type(type_name) is str
                and all(type(t) is int for t in (start, end) if t is not None)

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mocas_tools.errors import InputError
-from mocas_tools.limits import shown
+from mocas_tools.limits import check_csv_header, finite_float32, shown
 from mocas_tools.sources import DecodedTopic, Recording, RecordingInfo, TopicInfo
 
 LABELS = ("low", "medium", "high")
@@ -49,6 +49,7 @@ def _read_csv(path: Path, header_rows: int = 0) -> pd.DataFrame:
     """Every cell as text; ``header_rows`` lines above the column names skipped."""
     if not path.is_file():
         raise InputError(f"{path}: CSV file does not exist")
+    check_csv_header(path, header_rows)
     try:
         return pd.read_csv(path, dtype=str, keep_default_na=False, skiprows=header_rows,
                            encoding="utf-8-sig")
@@ -90,17 +91,17 @@ def parse_list_cells(cells: pd.Series, where: str, first_row: int = 2) -> np.nda
     if width == 0:
         return out
     try:
-        values = np.array(",".join(flat_cells).split(","), dtype=np.float32)
+        values = np.array(",".join(flat_cells).split(","), dtype=np.float64)
     except ValueError as err:
         # Only on failure: find the first bad cell, so the message names its row.
         for row, cell in enumerate(flat_cells):
             try:
-                np.array(cell.split(","), dtype=np.float32)
+                np.array(cell.split(","), dtype=np.float64)
             except ValueError:
                 raise InputError(f"{where}: row {rows[row]}: list cell "
                                  f"{shown(filled.iloc[row])} holds a non-number") from err
         raise InputError(f"{where}: a list cell holds a non-number ({err})") from err
-    out[~blank] = values.reshape(len(filled), width)
+    out[~blank] = finite_float32(values, where, "list cells").reshape(len(filled), width)
     return out
 
 
@@ -193,13 +194,20 @@ def time_text_ns(text: str, unit: str, where: str, row: int) -> int:
     return -value if match["sign"] == "-" else value
 
 
-def sample_times_ns(start_ns: int, count: int, rate_hz: float) -> np.ndarray:
+def sample_times_ns(start_ns: int, count: int, rate_hz: float, where: str = "samples"
+                    ) -> np.ndarray:
     """Sample i of a stream starting at ``start_ns`` at ``rate_hz``: start + i / rate, in ns.
 
     Integer arithmetic where the period is a whole number of ns (64, 32, 4,
     1 Hz...), so sample times stay exact over any length; else rounded float.
+    Refused in one line (naming ``where``) when the first or last time is past
+    int64 ns, never wrapped around.
     """
     period_ns = 1e9 / rate_hz
+    last_ns = int(start_ns) + max(count - 1, 0) * period_ns
+    if not (-2**63 <= int(start_ns) < 2**63 and -2**62 < last_ns < 2**62):
+        raise InputError(f"{where}: {count} samples at {rate_hz:g} Hz from {shown(start_ns)} ns "
+                         "run past the times int64 nanoseconds hold")
     index = np.arange(count, dtype=np.int64)
     if period_ns == round(period_ns):
         return np.int64(start_ns) + index * np.int64(round(period_ns))
@@ -270,7 +278,7 @@ def read_csv_recording(path: Path | str, time_column: str = "timestamp",
         line = _lines_above(path, start_time_row)[-1]
         start_text, start_row = line.split(",")[0].strip(), start_time_row
     start_ns = time_text_ns(start_text, time_unit, f"{path}: start time", start_row)
-    time_ns = sample_times_ns(start_ns, len(frame), sample_rate_hz)
+    time_ns = sample_times_ns(start_ns, len(frame), sample_rate_hz, str(path))
     return CsvRecording(time_ns, _signal_columns(frame, path, None, columns, first_row))
 
 

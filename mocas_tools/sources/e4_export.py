@@ -40,7 +40,8 @@ import pandas as pd
 
 from mocas_tools.decode import EMPTY, FLOAT32, FLOAT32_MULTI_ARRAY
 from mocas_tools.errors import InputError
-from mocas_tools.limits import DECOMPRESSION_ERRORS, check_declared, read_bounded, shown
+from mocas_tools.limits import (DECOMPRESSION_ERRORS, check_declared, check_rate, finite_float32,
+                                read_bounded, shown)
 from mocas_tools.sources.csv_source import (check_time_order, parse_time_ns,
                                             sample_times_ns, time_text_ns)
 from mocas_tools.sources import DecodedTopic, ReadOptions, Recording, RecordingInfo, wanted_keys
@@ -228,6 +229,7 @@ def _start_ns(text: str, where: str, row: int) -> int:
 
 def _sample_cells(lines: list[str], first_row: int, columns: int, where: str) -> pd.DataFrame:
     """Rows ``first_row``.. (0-based) as text cells, ``columns`` of them."""
+    _check_width(lines, where)
     body = "\n".join(lines[first_row:])
     if not body.strip():
         return pd.DataFrame(np.zeros((0, columns), dtype=str))
@@ -258,9 +260,22 @@ def _empty(entry: E4File) -> DecodedTopic:
                         np.zeros((0, entry.columns), np.float32), entry.type_name)
 
 
+# Cells a row of an E4 file may hold (its files have 1 to 3 columns, and trailing
+# commas): pandas makes a column per cell of the widest row, for every row.
+MAX_ROW_CELLS = 1000
+
+
+def _check_width(lines: list[str], where: str) -> None:
+    for row, line in enumerate(lines, start=1):
+        if line.count(",") >= MAX_ROW_CELLS:
+            raise InputError(f"{where}: row {row} holds {line.count(',') + 1} values, over "
+                             f"the {MAX_ROW_CELLS} an E4 file's row may hold")
+
+
 def _signal_values(text: str, columns: int, where: str) -> np.ndarray:
     """Rows 3.. as an (N, columns) float64 array, parsed by pandas' C reader; on any
     doubt the cell-by-cell path, which names the bad row."""
+    _check_width(text.splitlines(), where)
     try:
         frame = pd.read_csv(io.StringIO(text), header=None, skiprows=2, skipinitialspace=True,
                             dtype=np.float64)
@@ -299,9 +314,10 @@ def parse_signal_file(data: bytes, entry: E4File, where: str) -> DecodedTopic:
         rate = float("nan")
     if not np.isfinite(rate) or rate <= 0:
         raise InputError(f"{where}: row 2: rate {shown(rate_text)} is not a positive number of Hz")
+    check_rate(rate, where, "row 2: rate")
     values = _signal_values(text, entry.columns, where)
-    return DecodedTopic(entry.topic, sample_times_ns(start_ns, len(values), rate),
-                        values.astype(np.float32), entry.type_name)
+    return DecodedTopic(entry.topic, sample_times_ns(start_ns, len(values), rate, where),
+                        finite_float32(values, where, "samples"), entry.type_name)
 
 
 def parse_ibi_file(data: bytes, where: str) -> DecodedTopic:
@@ -316,8 +332,8 @@ def parse_ibi_file(data: bytes, where: str) -> DecodedTopic:
     offsets = check_time_order(parse_time_ns(beats[0], "s", f"{where}: column 1"),
                                f"{where}: column 1")
     intervals = _numbers(beats[[1]], 1, where)[:, 0]
-    return DecodedTopic(entry.topic, start_ns + offsets, intervals.astype(np.float32)[:, None],
-                        entry.type_name)
+    return DecodedTopic(entry.topic, start_ns + offsets,
+                        finite_float32(intervals, where, "intervals")[:, None], entry.type_name)
 
 
 def parse_tags_file(data: bytes, where: str) -> DecodedTopic:
