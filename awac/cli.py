@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -307,6 +308,17 @@ def _one_line(message: object) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # The reader of stdout went away (``awac zoo list | head``): stop
+        # quietly, as other command-line tools do, and keep the interpreter's
+        # final flush from writing to the closed pipe.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_INTERNAL
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         parser = build_parser(only=_named_command(argv))
@@ -334,6 +346,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"awac {args.command}: error: out of memory ({_one_line(err) or 'MemoryError'}); "
               "an option or input asks for more memory than this machine has", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:   # not the stage's failure: main stops quietly
+        raise
     except Exception as err:  # a bug, not bad input: still one line unless --debug
         if args.debug:
             raise

@@ -146,3 +146,20 @@ def test_stage_summary_goes_to_stderr_and_reads_the_artifact(tmp_path, capsys):
     assert captured.out == "" and "found 7" in captured.err
     print_summary(argparse.Namespace(summarize=None), tmp_path)
     assert capsys.readouterr().err == ""
+
+
+def test_a_reader_that_stops_early_is_no_internal_error(tmp_path):
+    """`awac zoo list | head -c 5`: the pipe closes under the command, which
+    stops quietly (no 'internal error', no traceback) instead of failing.
+    The reading end is closed before the command has started, so its first
+    write meets the closed pipe."""
+    import subprocess
+    import sys
+
+    for command in (["zoo", "list"], ["datasets", "list"]):
+        child = subprocess.Popen([sys.executable, "-m", "awac", *command], cwd=Path(__file__).parents[1],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0)
+        child.stdout.close()  # the reader goes away before the command writes
+        stderr = child.stderr.read().decode()
+        child.wait(timeout=120)
+        assert "internal error" not in stderr and "Traceback" not in stderr, (command, stderr)
