@@ -58,14 +58,20 @@ def float32_mcap(path: Path, values, compression: str = "lz4", start_ns: int = 1
     return path
 
 
-def declare_chunk_size(path: Path, size: int) -> None:
-    """Overwrite the first chunk's declared uncompressed_size (the record after the
-    header: opcode, u64 length, two u64 times, then the size)."""
-    data = bytearray(path.read_bytes())
+def _first_record(data: bytearray, opcode: int) -> int:
+    """Where an MCAP file's first record of ``opcode`` starts (after the magic,
+    each record is an opcode byte and a u64 length, then its content)."""
     position = 8
-    while data[position] != 0x06:
+    while data[position] != opcode:
         position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
-    struct.pack_into("<Q", data, position + 9 + 16, size)
+    return position
+
+
+def declare_chunk_size(path: Path, size: int) -> None:
+    """Overwrite the first chunk's declared uncompressed_size (opcode 0x06:
+    u64 length, two u64 times, then the size)."""
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<Q", data, _first_record(data, 0x06) + 9 + 16, size)
     path.write_bytes(bytes(data))
 
 
@@ -693,10 +699,7 @@ def _message_index_time(path: Path, time_ns: int) -> Path:
     """The first MessageIndex record's first time overwritten (opcode 0x07: u64 length,
     u16 channel, u32 records length, then (u64 time, u64 offset) pairs)."""
     data = bytearray(path.read_bytes())
-    position = 8
-    while data[position] != 0x07:
-        position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
-    struct.pack_into("<Q", data, position + 9 + 6, time_ns)
+    struct.pack_into("<Q", data, _first_record(data, 0x07) + 9 + 6, time_ns)
     path.write_bytes(bytes(data))
     return path
 
