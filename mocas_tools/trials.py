@@ -34,6 +34,8 @@ INTEGER_CONDITIONS = ["cameras", "robot_speed"]
 TEXT_CONDITIONS = ["namespace"]
 OPTIONAL_COLUMNS = [*INTEGER_CONDITIONS, *ANSWER_COLUMNS, "workload", *TEXT_CONDITIONS]
 _INTEGER_COLUMNS = ["trial", "start_ns", "end_ns", *INTEGER_CONDITIONS]
+# The largest integers a float64 holds exactly.
+_EXACT_IN_FLOAT = 2**53
 
 
 # A trial whose signals come from several sources of one session (an E4 export
@@ -115,6 +117,13 @@ def read_trials_table(folder: Path | str, label_rule="workload",
             _first_bad(path, numbers.abs() >= 2**31,
                        lambda row: f"column {column}: {_shown(table[column].iloc[row])} is "
                                    "past the int32 range the window rows hold")
+        if numbers.dtype.kind == "f" and (numbers.abs() > _EXACT_IN_FLOAT).any():
+            # One cell such as 1e18 makes pandas read the whole column as floats,
+            # which round the other rows' unix ns times by up to hundreds of ns.
+            raise InputError(f"{path}: column {column} was read as floating-point numbers (a "
+                             "cell in exponent notation such as 1e18, or with a decimal point), "
+                             f"which cannot hold times in ns exactly; write every {column} as a "
+                             "whole number")
         table[column] = numbers.astype(np.int64)
     for column in (c for c in ANSWER_COLUMNS if c in table.columns):
         numbers = pd.to_numeric(table[column], errors="coerce")

@@ -129,6 +129,26 @@ def test_times_that_are_not_int64_are_named(tmp_path, start_ns, end_ns, bad, sho
         read_trials_table(tmp_path)
 
 
+def test_a_time_column_read_as_floats_is_refused_not_rounded(tmp_path):
+    """One cell in exponent notation (1e18) makes pandas read the column as
+    floats, which would round the other rows' ns times (here by 1 ns): refused."""
+    from mocas_tools.trials import read_trials_table
+
+    (tmp_path / "trials.csv").write_text(
+        "participant,trial,recording,start_ns,end_ns,workload\n"
+        "P01,1,x.mcap,1560279826000000001,1560279836000000001,low\n"
+        "P01,2,x.mcap,1e18,1560279846000000003,low\n")
+    with pytest.raises(InputError, match=r"trials\.csv: column start_ns was read as "
+                                         r"floating-point numbers .* write every start_ns as a "
+                                         r"whole number$"):
+        read_trials_table(tmp_path)
+    # Whole numbers throughout are read exactly.
+    (tmp_path / "trials.csv").write_text(
+        "participant,trial,recording,start_ns,end_ns,workload\n"
+        "P01,1,x.mcap,1560279826000000001,1560279836000000001,low\n")
+    assert read_trials_table(tmp_path)["start_ns"].tolist() == [1560279826000000001]
+
+
 @pytest.mark.slow
 def test_fit_apm_trains_on_a_dataset_without_the_optional_columns(tmp_path, capsys):
     folder = write_folder(tmp_path / "rec", participants=("P01", "P02", "P03", "P04"),
