@@ -207,6 +207,10 @@ def check_settings(instance: Any, owner: str = "", names: Iterable[str] | None =
                 _check_kind(field.name, each, item, owner)
                 check_value(field.name, each, {**info, "nullable": False}, owner)
             continue
+        if item is not None and value is not None:
+            # A string would pass as a sequence of its letters.
+            raise SettingError(field.name, value, f"must be a sequence of {item.__name__}",
+                               owner)
         kind, _ = scalar_type(types[field.name])
         if kind is not None:
             _check_kind(field.name, value, kind, owner)

@@ -4,6 +4,7 @@ default, its help and its checks, for the CLI and for library callers alike."""
 
 import argparse
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -104,3 +105,27 @@ def test_each_kind_of_bound_reads_as_its_interval(bounds, value, message):
     assert One().x == 0.25
     with pytest.raises(SettingError, match=message):
         One(x=value)
+
+
+@dataclass(kw_only=True)
+class Inputs:
+    source: Path = setting(help="a folder", positional=True)
+    labels: tuple[str, ...] | None = setting(None, "class names", nullable=True)
+    folds: tuple[int, ...] | None = setting(None, "fold numbers", minimum=0, nullable=True)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+def test_paths_and_sequences_take_the_declared_types_and_refuse_the_rest():
+    inputs = Inputs(source="data", labels=["rest", "stress"], folds=[0, 2])
+    assert inputs.source == Path("data") and inputs.labels == ("rest", "stress")
+    assert inputs.folds == (0, 2)
+    with pytest.raises(SettingError, match="labels 'rest,stress': must be a sequence of str"):
+        Inputs(source="data", labels="rest,stress")   # not its letters
+    with pytest.raises(SettingError, match="folds -1: must be >= 0"):
+        Inputs(source="data", folds=(1, -1))
+    with pytest.raises(SettingError, match="folds 'x': must be int"):
+        Inputs(source="data", folds=(1, "x"))
+    with pytest.raises(SettingError, match="source 3: must be a path"):
+        Inputs(source=3)
