@@ -78,6 +78,37 @@ def _shown(cell) -> str:
     return shown(cell) if isinstance(cell, str) else str(cell)
 
 
+def _typed_columns(table: pd.DataFrame, path: Path) -> None:
+    """The integer columns as int64 and the answers as float64, in place; an
+    InputError names the first cell that is neither."""
+    for column in (c for c in _INTEGER_COLUMNS if c in table.columns):
+        numbers = pd.to_numeric(table[column], errors="coerce")
+        hint = "" if column in BASE_COLUMNS else " (leave the column out where it is not known)"
+        # NaN, inf and values past int64 (1e30 ns) would not survive astype(int64).
+        whole = np.isfinite(numbers) & (numbers == np.round(numbers)) & (numbers.abs() < 2**63)
+        _first_bad(path, ~whole,
+                   lambda row: f"column {column} must be an integer, got "
+                               f"{_shown(table[column].iloc[row])}{hint}")
+        if column not in ("start_ns", "end_ns"):  # int32 in the window rows
+            _first_bad(path, numbers.abs() >= 2**31,
+                       lambda row: f"column {column}: {_shown(table[column].iloc[row])} is "
+                                   "past the int32 range the window rows hold")
+        if numbers.dtype.kind == "f" and (numbers.abs() > _EXACT_IN_FLOAT).any():
+            # One cell such as 1e18 makes pandas read the whole column as floats,
+            # which round the other rows' unix ns times by up to hundreds of ns.
+            raise InputError(f"{path}: column {column} was read as floating-point numbers (a "
+                             "cell in exponent notation such as 1e18, or with a decimal point), "
+                             f"which cannot hold times in ns exactly; write every {column} as a "
+                             "whole number")
+        table[column] = numbers.astype(np.int64)
+    for column in (c for c in ANSWER_COLUMNS if c in table.columns):
+        numbers = pd.to_numeric(table[column], errors="coerce")
+        _first_bad(path, numbers.isna() & table[column].notna(),
+                   lambda row: f"column {column} must be a number, got "
+                               f"{_shown(table[column].iloc[row])}")
+        table[column] = numbers.astype(np.float64)
+
+
 def read_trials_table(folder: Path | str, label_rule="workload",
                       timezone: str | None = None) -> pd.DataFrame:
     """trials.csv, validated: the required columns, sane types, one row per trial.
@@ -105,32 +136,7 @@ def read_trials_table(folder: Path | str, label_rule="workload",
                          f"{', '.join(required)}){hint}")
     if table.empty:
         raise InputError(f"{path}: no trials")
-    for column in (c for c in _INTEGER_COLUMNS if c in table.columns):
-        numbers = pd.to_numeric(table[column], errors="coerce")
-        hint = "" if column in BASE_COLUMNS else " (leave the column out where it is not known)"
-        # NaN, inf and values past int64 (1e30 ns) would not survive astype(int64).
-        whole = np.isfinite(numbers) & (numbers == np.round(numbers)) & (numbers.abs() < 2**63)
-        _first_bad(path, ~whole,
-                   lambda row: f"column {column} must be an integer, got "
-                               f"{_shown(table[column].iloc[row])}{hint}")
-        if column not in ("start_ns", "end_ns"):  # int32 in the window rows
-            _first_bad(path, numbers.abs() >= 2**31,
-                       lambda row: f"column {column}: {_shown(table[column].iloc[row])} is "
-                                   "past the int32 range the window rows hold")
-        if numbers.dtype.kind == "f" and (numbers.abs() > _EXACT_IN_FLOAT).any():
-            # One cell such as 1e18 makes pandas read the whole column as floats,
-            # which round the other rows' unix ns times by up to hundreds of ns.
-            raise InputError(f"{path}: column {column} was read as floating-point numbers (a "
-                             "cell in exponent notation such as 1e18, or with a decimal point), "
-                             f"which cannot hold times in ns exactly; write every {column} as a "
-                             "whole number")
-        table[column] = numbers.astype(np.int64)
-    for column in (c for c in ANSWER_COLUMNS if c in table.columns):
-        numbers = pd.to_numeric(table[column], errors="coerce")
-        _first_bad(path, numbers.isna() & table[column].notna(),
-                   lambda row: f"column {column} must be a number, got "
-                               f"{_shown(table[column].iloc[row])}")
-        table[column] = numbers.astype(np.float64)
+    _typed_columns(table, path)
     if "workload" in table.columns:
         workload = table["workload"].astype("string").str.strip().str.lower()
         # A blank workload is allowed only where another rule labels the trials.
