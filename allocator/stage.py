@@ -59,9 +59,9 @@ def train_allocator(inputs: TrainInputs, settings: TrainSettings, output: Output
     from hpm_fit.degenerate import refuse_degenerate
     from mocas_tools.progress import is_quiet
 
-    refuse_degenerate(load_team_model(inputs.hpm).hpm, f"--hpm {inputs.hpm}",
-                      allow=inputs.allow_degenerate)
-    return train_allocator_artifact(inputs.hpm, TrainConfig.from_settings(settings), output.root,
+    team = load_team_model(inputs.hpm)   # loaded once: checked here, trained on below
+    refuse_degenerate(team.hpm, f"--hpm {inputs.hpm}", allow=inputs.allow_degenerate)
+    return train_allocator_artifact(team, TrainConfig.from_settings(settings), output.root,
                                     eval_states=inputs.eval_states, force=output.force,
                                     show_progress=not is_quiet())
 

@@ -389,11 +389,12 @@ EVAL_FILE = "eval.json"
 HPM_COPY = "hpm.json"
 
 
-def train_allocator_artifact(hpm: Path | str, config: TrainConfig, root: Path | str,
-                             eval_states: int = STATES, force: bool = False,
+def train_allocator_artifact(hpm: Path | str | TeamModel, config: TrainConfig,
+                             root: Path | str, eval_states: int = STATES, force: bool = False,
                              show_progress: bool = True) -> Path:
     """The train-allocator stage: training, export, and the final evaluation,
-    written as ROOT/checkpoints/allocator/allocator-<fingerprint>/."""
+    written as ROOT/checkpoints/allocator/allocator-<fingerprint>/. ``hpm``: an
+    hpm.json or fit-hpm artifact, or the `TeamModel` already loaded from one."""
     import json
     import shutil
 
@@ -402,7 +403,7 @@ def train_allocator_artifact(hpm: Path | str, config: TrainConfig, root: Path | 
     from allocator.team import load_team_model
     from mocas_tools.artifacts import build, plan
 
-    team = load_team_model(hpm)
+    team = hpm if isinstance(hpm, TeamModel) else load_team_model(hpm)
     check_states(eval_states, "eval_states")
     # Building one env checks the bounds and the action count before anything is written.
     WorkloadAllocationEnv(team, **config.env_kwargs())

@@ -231,14 +231,12 @@ def option_errors(settings_class: type | Iterable[type], prefix: str = "") -> It
     try:
         yield
     except SettingError as error:
-        flags = {f.name: (setting_info(f) or {}).get("flag")
-                 for cls in classes for f in dataclasses.fields(cls)}
-        if error.name not in flags:
+        infos = {f.name: setting_info(f) or {} for cls in classes for f in dataclasses.fields(cls)}
+        if error.name not in infos:
             raise
-        info = next(setting_info(f) or {} for cls in classes for f in dataclasses.fields(cls)
-                    if f.name == error.name)
-        name = (error.name.upper() if info.get("positional")
-                else option_name(error.name, prefix, flags[error.name]))
+        info = infos[error.name]
+        name = ((info.get("metavar") or error.name.upper()) if info.get("positional")
+                else option_name(error.name, prefix, info.get("flag")))
         given = "" if error.value is None else f" {error.value}"   # None: no value was given
         raise InputError(f"{name}{given}: {error.reason}") from error
 

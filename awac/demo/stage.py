@@ -47,10 +47,11 @@ def build_demo(settings: DemoSettings, seed: Seed, output: Output) -> Path:
     # The page is cheap and its run record carries this run's timings, so it is always rewritten.
     report = artifacts.Artifact(folder, NAME, STAGE_VERSION,
                                 {"preset": settings.preset, "seed": seed.seed}, inputs)
+    facts = run_facts(demo_run)
     with report.write() as writer:
         summary = write_report(demo_run, writer.folder)
-        writer.run_info.update(run_facts(demo_run))
-    print_summary_table(summary, run_facts(demo_run)["timings_s"]["total"])
+        writer.run_info.update(facts)
+    print_summary_table(summary, facts["timings_s"]["total"])
     return folder
 
 
